@@ -1,0 +1,1 @@
+"""Benchmarks and the demo: scripts that print measured numbers (never run as tests)."""

@@ -1,0 +1,248 @@
+"""The multiresolution detail-preserving deformer of the course exercise (after Botsch and Kobbelt).
+
+S is the rest mesh. B, the smooth rest surface, minimises ``v^T A v`` (``A = L M^-1 L``) with every
+handle vertex at rest; the details ``S - B`` are stored in local frames of B. A move of the handles
+gives B' (the same minimisation with the handle vertices at their targets) and the result
+``S' = B' + details in the frames of B'``.
+"""
+
+import time
+
+import numpy as np
+
+from . import frames
+from .basis import handle_basis, stacked_transforms
+from .bilaplacian import bilaplacian, restrict
+from .normals import VertexNormals
+from .solver import SparseCholesky
+from .topology import degenerate_faces, directed_edges, vertex_components
+from .validation import check_handle_ids, check_mesh, check_transforms
+
+#: The surfaces a deformer can give, in the order of the method.
+STAGES = ("rest", "smooth", "smooth-deformed", "result")
+
+
+class Deformer:
+    """Bind a mesh and its handles once; then ``deform`` maps handle transforms to the result.
+
+    vertices: ``(n, 3)`` float, the rest mesh S; triangles: ``(m, 3)`` int;
+    handle_ids: ``(n,)`` int, -1 for a free vertex, ``0..H-1`` for the handle it belongs to;
+    progress: optional callable taking the fraction of the bind done, in [0, 1];
+    dtype: the float type of a move, ``np.float64`` (default) or ``np.float32``. The bind always runs
+    in double precision; single precision halves the memory of the basis and speeds a move up, at a
+    relative error of about 1e-6, finer than the float32 coordinates Blender stores.
+
+    Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
+    triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
+    Handle vertices always land exactly on their targets ``T_h [X; 1]``.
+    """
+
+    def __init__(self, vertices, triangles, handle_ids, progress=None, dtype=np.float64):
+        started = time.perf_counter()
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise ValueError(f"The move precision must be float32 or float64, not {self.dtype}.")
+        self._rest, self.triangles = check_mesh(vertices, triangles)
+        self._rest.flags.writeable = False
+        self._rest_t = np.ascontiguousarray(self._rest.T)
+        self._rest_t_move = self._rest_t.astype(self.dtype)
+        self.timings = {}
+        self._mesh_warnings = []
+        self._prepare_mesh()
+        self.timings["matrices"] = time.perf_counter() - started
+        self.rebind(handle_ids, progress)
+
+    # ----------------------------------------------------------------- binding
+    def _prepare_mesh(self):
+        """Build what depends on the mesh alone: ``A`` over the solvable vertices, one-ring edges."""
+        n = len(self._rest)
+        degenerate = degenerate_faces(self._rest, self.triangles)
+        good_faces = self.triangles[~degenerate]
+        if len(good_faces) == 0:
+            raise ValueError("Every triangle of the mesh has zero area, so there is no surface to deform.")
+        in_good_face = np.zeros(n, dtype=bool)
+        in_good_face[good_faces] = True
+        self._solvable = np.flatnonzero(in_good_face)
+        compact = np.full(n, -1, dtype=np.int64)
+        compact[self._solvable] = np.arange(len(self._solvable))
+        self._compact = compact
+        self._energy = bilaplacian(self._rest[self._solvable], compact[good_faces])
+        self._part = vertex_components(n, good_faces)
+        self._edge_i, self._edge_j = directed_edges(n, self.triangles)
+        edges = self._rest[self._edge_j] - self._rest[self._edge_i]
+        #: A projected edge shorter than a millionth of the mean edge gives no direction (squared).
+        self._lost_tangent_sq = (1e-6 * np.sqrt((edges**2).sum(axis=1)).mean()) ** 2
+        if degenerate.any():
+            self._mesh_warnings.append(
+                f"{int(degenerate.sum())} zero-area or needle triangles are left out of the smoothing system."
+            )
+
+    def rebind(self, handle_ids, progress=None):
+        """Factor the system for a new handle assignment (``(n,)`` int, as in the constructor).
+
+        The mesh matrices are kept; this is what to call when handle membership changes.
+        """
+        started = time.perf_counter()
+        n = len(self._rest)
+        ids = check_handle_ids(handle_ids, n)
+        n_handles = int(ids.max()) + 1
+        is_handle = ids >= 0
+        solvable = np.zeros(n, dtype=bool)
+        solvable[self._solvable] = True
+        anchored_parts = np.unique(self._part[is_handle & solvable])
+        active = solvable & np.isin(self._part, anchored_parts)
+        free = np.flatnonzero(active & ~is_handle)
+        constrained = np.flatnonzero(active & is_handle)
+
+        warnings = list(self._mesh_warnings)
+        kept = int((~is_handle & ~active).sum())
+        if kept:
+            warnings.append(
+                f"{kept} vertices are in no triangle or in a part with no handle vertex; they stay at rest."
+            )
+        empty = np.setdiff1d(np.arange(n_handles), ids[is_handle])
+        if len(empty):
+            warnings.append(f"Handles {empty.tolist()} have no vertex; their transforms have no effect.")
+
+        report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
+        if len(free):
+            factor_started = time.perf_counter()
+            free_c, constrained_c = self._compact[free], self._compact[constrained]
+            factor = SparseCholesky(restrict(self._energy, free_c, free_c))
+            self.timings["factor"] = time.perf_counter() - factor_started
+            if progress:
+                progress(0.1)
+            basis_started = time.perf_counter()
+            phi = handle_basis(
+                factor,
+                restrict(self._energy, free_c, constrained_c),
+                self._rest[constrained],
+                ids[constrained],
+                n_handles,
+                report,
+            )
+            self.timings["basis"] = time.perf_counter() - basis_started
+        else:
+            phi = np.zeros((0, 4 * n_handles))
+            self.timings["factor"] = self.timings["basis"] = 0.0
+
+        order = np.argsort(ids[is_handle], kind="stable")
+        handle_vertices = np.flatnonzero(is_handle)[order]
+        self._handle_vertices = handle_vertices
+        self._handle_rest_t = np.vstack([self._rest_t[:, handle_vertices], np.ones((1, len(handle_vertices)))])
+        self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
+        self._free = free
+        self._phi_t = np.ascontiguousarray(phi.T)
+        self.handle_ids = ids
+        self.n_handles = n_handles
+        self.warnings = warnings
+        self._encode_details()
+        if progress:
+            progress(1.0)
+        self.timings["bind"] = time.perf_counter() - started
+
+    def _encode_details(self):
+        """Compute B and store the details ``S - B`` of the free vertices in frames of B (in float64)."""
+        identity = np.broadcast_to(np.eye(4), (self.n_handles, 4, 4))
+        smooth_t, smooth_free = self._smooth_by_axis(identity, self._phi_t, self._rest_t)
+        normals = VertexNormals(self.triangles, self._free, len(self._rest))
+        n = normals(smooth_t)
+        self._neighbour = frames.longest_projected_neighbour(smooth_t, n, self._edge_i, self._edge_j, self._free)
+        x, y = frames.tangent_frames(smooth_free, smooth_t[:, self._neighbour], n, self._lost_tangent_sq)
+        details = frames.encode(self._rest_t[:, self._free] - smooth_free, x, y, n)
+        self.smooth_rest = _frozen_rows(smooth_t)
+        self._smooth_deformed_t, self._smooth_deformed = smooth_t, self.smooth_rest
+        self._details_move = details.astype(self.dtype)
+        self._phi_t_move = self._phi_t.astype(self.dtype, copy=False)
+        self._normals = VertexNormals(self.triangles, self._free, len(self._rest), self.dtype)
+
+    # ---------------------------------------------------------------- deforming
+    def _smooth_by_axis(self, transforms, phi_t, rest_t):
+        """Return B' stored by axis, ``(3, n)``, and its free part, ``(3, n_f)``.
+
+        transforms: checked ``(H, 4, 4)``; phi_t: ``(4H, n_f)``; rest_t: ``(3, n)``, both of one dtype.
+        """
+        positions_t = rest_t.copy()
+        smooth_free = stacked_transforms(transforms).T.astype(phi_t.dtype) @ phi_t
+        bounds = self._handle_bounds
+        targets = np.empty((3, len(self._handle_vertices)))
+        for h in range(self.n_handles):
+            block = slice(bounds[h], bounds[h + 1])
+            targets[:, block] = transforms[h, :3, :] @ self._handle_rest_t[:, block]
+        for axis in range(3):
+            positions_t[axis, self._free] = smooth_free[axis]
+            positions_t[axis, self._handle_vertices] = targets[axis]
+        return positions_t, smooth_free
+
+    def smooth_surface(self, transforms):
+        """Return B', ``(n, 3)``, for ``(H, 4, 4)`` handle transforms, without adding the details."""
+        T = check_transforms(transforms, self.n_handles)
+        return _frozen_rows(self._smooth_by_axis(T, self._phi_t_move, self._rest_t_move)[0])
+
+    def deform(self, transforms, out=None):
+        """Return S', ``(n, 3)`` of ``dtype``, for ``(H, 4, 4)`` transforms of the rest positions.
+
+        A handle transform T maps a rest position p to ``T [p; 1]``. out: an optional ``(n, 3)``
+        array to write the result into (any float type, for example Blender's float32 buffer).
+        Also makes ``smooth_deformed`` the B' of this move.
+        """
+        T = check_transforms(transforms, self.n_handles)
+        smooth_t, smooth_free = self._smooth_by_axis(T, self._phi_t_move, self._rest_t_move)
+        n = self._normals(smooth_t)
+        x, y = frames.tangent_frames(smooth_free, np.take(smooth_t, self._neighbour, axis=1), n, self._lost_tangent_sq)
+        offsets = frames.decode(self._details_move, x, y, n)
+        offsets += smooth_free
+        self._smooth_deformed_t, self._smooth_deformed = smooth_t, None
+        result_t = smooth_t.copy()
+        for axis in range(3):
+            result_t[axis, self._free] = offsets[axis]
+        if out is None:
+            return np.ascontiguousarray(result_t.T)
+        out[...] = result_t.T
+        return out
+
+    @property
+    def smooth_deformed(self):
+        """B' of the last ``deform``, ``(n, 3)`` (read-only); B before the first."""
+        if self._smooth_deformed is None:
+            self._smooth_deformed = _frozen_rows(self._smooth_deformed_t)
+        return self._smooth_deformed
+
+    def stage(self, name, transforms=None):
+        """Return the ``(n, 3)`` surface of one stage of ``STAGES``; the deformed ones need transforms."""
+        if name == "rest":
+            return np.array(self._rest)
+        if name == "smooth":
+            return np.array(self.smooth_rest)
+        if name not in STAGES:
+            raise ValueError(f"Unknown stage {name!r}; choose one of {', '.join(STAGES)}.")
+        if transforms is None:
+            raise ValueError(f"The stage {name!r} needs the handle transforms.")
+        return self.smooth_surface(transforms) if name == "smooth-deformed" else self.deform(transforms)
+
+    # --------------------------------------------------------------- read-only
+    @property
+    def rest(self):
+        """S, the rest positions, ``(n, 3)`` (read-only)."""
+        return self._rest
+
+    @property
+    def n_vertices(self):
+        return len(self._rest)
+
+    @property
+    def free_vertices(self):
+        """``(n_f,)`` int: the vertices solved for (neither handle nor kept at rest)."""
+        return self._free
+
+    @property
+    def basis(self):
+        """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
+        return self._phi_t_move.T
+
+
+def _frozen_rows(positions_t):
+    """Return ``(3, n)`` positions as a read-only C-contiguous ``(n, 3)`` array."""
+    rows = np.ascontiguousarray(positions_t.T)
+    rows.flags.writeable = False
+    return rows

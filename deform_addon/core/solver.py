@@ -1,0 +1,89 @@
+"""Sparse Cholesky factorisation of the constrained bi-Laplacian, once per handle set.
+
+Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (README, "Choice of solver"):
+``cvxopt.cholmod`` (supernodal; on this project's 2-core machine it factors the 160k-vertex system in
+0.66 s against cholespy's 2.8 s) where its wheel loads, and ``cholespy`` otherwise (its wheels cover
+older macOS releases than cvxopt's).
+"""
+
+import numpy as np
+
+try:
+    from cvxopt import cholmod as _cvxopt_cholmod
+    from cvxopt import matrix as _cvxopt_matrix
+    from cvxopt import spmatrix as _cvxopt_spmatrix
+except ImportError:  # pragma: no cover - exercised where the cvxopt wheel is missing
+    _cvxopt_cholmod = None
+
+try:
+    from cholespy import CholeskySolverD, MatrixType
+except ImportError:  # pragma: no cover
+    CholeskySolverD = None
+
+#: The available backends, fastest first.
+BACKENDS = tuple(
+    name for name, present in (("cvxopt", _cvxopt_cholmod), ("cholespy", CholeskySolverD)) if present is not None
+)
+
+NOT_POSITIVE_DEFINITE = (
+    "The smoothing system is not positive definite, so the mesh cannot be bound "
+    "(a part of it may be held by no handle, or its triangles may be degenerate)."
+)
+
+
+class SparseCholesky:
+    """The factor of a symmetric positive definite ``(n, n)`` sparse matrix; solves many right sides.
+
+    matrix: scipy sparse, symmetric (only its lower triangle is read); backend: one of ``BACKENDS``,
+    the first by default.
+    """
+
+    def __init__(self, matrix, backend=None):
+        if not BACKENDS:
+            raise ValueError("No sparse Cholesky solver is installed (cvxopt or cholespy is needed).")
+        self.backend = backend or BACKENDS[0]
+        if self.backend not in BACKENDS:
+            raise ValueError(f"The solver {self.backend!r} is not installed; choose one of {', '.join(BACKENDS)}.")
+        lower = _lower_triangle(matrix)
+        self.size = lower.shape[0]
+        try:
+            if self.backend == "cvxopt":
+                self._factor = _cvxopt_factor(lower)
+            else:
+                self._factor = CholeskySolverD(
+                    self.size, lower.indptr.astype(np.int32), lower.indices.astype(np.int32), lower.data, MatrixType.CSC
+                )
+        except ArithmeticError:
+            raise ValueError(NOT_POSITIVE_DEFINITE) from None
+        except ValueError:
+            raise ValueError(NOT_POSITIVE_DEFINITE) from None
+
+    def solve(self, right_sides):
+        """Return ``X`` with ``matrix @ X = right_sides``; right_sides is ``(n,)`` or ``(n, k)``."""
+        b = np.asarray(right_sides, dtype=np.float64)
+        if self.backend == "cvxopt":
+            x = _cvxopt_matrix(np.asfortranarray(b.reshape(self.size, -1)))
+            _cvxopt_cholmod.solve(self._factor, x)
+            return np.array(x).reshape(b.shape)
+        b = np.ascontiguousarray(b)
+        x = np.empty_like(b)
+        self._factor.solve(b, x)
+        return x
+
+
+def _lower_triangle(matrix):
+    """Return the lower triangle of a square scipy sparse matrix as sorted CSC float64."""
+    import scipy.sparse as sp
+
+    lower = sp.tril(matrix, format="csc").astype(np.float64)
+    lower.sort_indices()
+    return lower
+
+
+def _cvxopt_factor(lower):
+    """Return cvxopt's CHOLMOD factor of the matrix whose lower triangle is ``lower`` (CSC)."""
+    coo = lower.tocoo()
+    triplets = _cvxopt_spmatrix(coo.data.tolist(), coo.row.tolist(), coo.col.tolist(), lower.shape)
+    factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
+    _cvxopt_cholmod.numeric(triplets, factor)
+    return factor

@@ -1,0 +1,42 @@
+"""Connectivity of a triangle mesh: degenerate faces, connected parts and one-ring edges."""
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+#: A face whose area is below this fraction of its longest edge squared counts as degenerate
+#: (its cotangents would exceed about 1e8, or be NaN for coincident or collinear corners).
+DEGENERATE_AREA_RATIO = 1e-8
+
+
+def degenerate_faces(vertices, triangles):
+    """Return an ``(m,)`` bool mask of zero-area and needle faces (see ``DEGENERATE_AREA_RATIO``).
+
+    vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int.
+    """
+    a, b, c = (vertices[triangles[:, k]] for k in range(3))
+    double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest_sq = np.maximum.reduce([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)])
+    return ~(double_area > 2.0 * DEGENERATE_AREA_RATIO * longest_sq)
+
+
+def vertex_components(n_vertices, triangles):
+    """Return ``(n,)`` int labels of the edge-connected parts; a vertex in no triangle is its own part."""
+    i = triangles.ravel()
+    j = np.roll(triangles, 1, axis=1).ravel()
+    adjacency = sp.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n_vertices, n_vertices))
+    return connected_components(adjacency, directed=False)[1]
+
+
+def directed_edges(n_vertices, triangles):
+    """Return the unique directed edges ``(i, j)`` of the triangles, both directions, sorted by i then j.
+
+    Returns two ``(e,)`` int64 arrays.
+    """
+    i = np.concatenate([triangles[:, 0], triangles[:, 1], triangles[:, 2]])
+    j = np.concatenate([triangles[:, 1], triangles[:, 2], triangles[:, 0]])
+    ones = np.ones(2 * i.size, dtype=np.int8)
+    adjacency = sp.csr_matrix((ones, (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n_vertices,) * 2)
+    adjacency.sum_duplicates()
+    starts = np.repeat(np.arange(n_vertices), np.diff(adjacency.indptr))
+    return starts, adjacency.indices.astype(np.int64)
