@@ -28,6 +28,7 @@ class Deformer:
     vertices: ``(n, 3)`` float, the rest mesh S; triangles: ``(m, 3)`` int;
     handle_ids: ``(n,)`` int, -1 for a free vertex, ``0..H-1`` for the handle it belongs to;
     progress: optional callable taking the fraction of the bind done, in [0, 1];
+    n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex);
     dtype: the float type of a move, ``np.float64`` (default) or ``np.float32``. The bind always runs
     in double precision; single precision halves the memory of the basis and speeds a move up, at a
     relative error of about 1e-6, finer than the float32 coordinates Blender stores.
@@ -37,7 +38,7 @@ class Deformer:
     Handle vertices always land exactly on their targets ``T_h [X; 1]``.
     """
 
-    def __init__(self, vertices, triangles, handle_ids, progress=None, dtype=np.float64):
+    def __init__(self, vertices, triangles, handle_ids, progress=None, dtype=np.float64, n_handles=None):
         started = time.perf_counter()
         self.dtype = np.dtype(dtype)
         if self.dtype not in (np.float32, np.float64):
@@ -50,7 +51,7 @@ class Deformer:
         self._mesh_warnings = []
         self._prepare_mesh()
         self.timings["matrices"] = time.perf_counter() - started
-        self.rebind(handle_ids, progress)
+        self.rebind(handle_ids, progress, n_handles)
 
     # ----------------------------------------------------------------- binding
     def _prepare_mesh(self):
@@ -77,15 +78,15 @@ class Deformer:
                 f"{int(degenerate.sum())} zero-area or needle triangles are left out of the smoothing system."
             )
 
-    def rebind(self, handle_ids, progress=None):
+    def rebind(self, handle_ids, progress=None, n_handles=None):
         """Factor the system for a new handle assignment (``(n,)`` int, as in the constructor).
 
         The mesh matrices are kept; this is what to call when handle membership changes.
         """
         started = time.perf_counter()
         n = len(self._rest)
-        ids = check_handle_ids(handle_ids, n)
-        n_handles = int(ids.max()) + 1
+        ids = check_handle_ids(handle_ids, n, n_handles)
+        n_handles = int(ids.max()) + 1 if n_handles is None else int(n_handles)
         is_handle = ids >= 0
         solvable = np.zeros(n, dtype=bool)
         solvable[self._solvable] = True
@@ -151,6 +152,7 @@ class Deformer:
         x, y = frames.tangent_frames(smooth_free, smooth_t[:, self._neighbour], n, self._lost_tangent_sq)
         details = frames.encode(self._rest_t[:, self._free] - smooth_free, x, y, n)
         self.smooth_rest = _frozen_rows(smooth_t)
+        self._smooth_rest_t = smooth_t
         self._smooth_deformed_t, self._smooth_deformed = smooth_t, self.smooth_rest
         self._details_move = details.astype(self.dtype)
         self._phi_t_move = self._phi_t.astype(self.dtype, copy=False)
@@ -187,6 +189,9 @@ class Deformer:
         Also makes ``smooth_deformed`` the B' of this move.
         """
         T = check_transforms(transforms, self.n_handles)
+        if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
+            self._smooth_deformed_t, self._smooth_deformed = self._smooth_rest_t, self.smooth_rest
+            return _copy_into(self._rest, out, self.dtype)
         smooth_t, smooth_free = self._smooth_by_axis(T, self._phi_t_move, self._rest_t_move)
         n = self._normals(smooth_t)
         x, y = frames.tangent_frames(smooth_free, np.take(smooth_t, self._neighbour, axis=1), n, self._lost_tangent_sq)
@@ -196,10 +201,7 @@ class Deformer:
         result_t = smooth_t.copy()
         for axis in range(3):
             result_t[axis, self._free] = offsets[axis]
-        if out is None:
-            return np.ascontiguousarray(result_t.T)
-        out[...] = result_t.T
-        return out
+        return _copy_into(result_t.T, out, self.dtype)
 
     @property
     def smooth_deformed(self):
@@ -246,3 +248,11 @@ def _frozen_rows(positions_t):
     rows = np.ascontiguousarray(positions_t.T)
     rows.flags.writeable = False
     return rows
+
+
+def _copy_into(positions, out, dtype):
+    """Return ``(n, 3)`` positions copied into ``out``, or into a new C-ordered array of dtype."""
+    if out is None:
+        return np.array(positions, dtype=dtype, order="C")
+    out[...] = positions
+    return out

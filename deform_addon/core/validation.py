@@ -39,11 +39,11 @@ def check_mesh(vertices, triangles):
     return V, F
 
 
-def check_handle_ids(handle_ids, n_vertices):
+def check_handle_ids(handle_ids, n_vertices, n_handles=None):
     """Return the per-vertex handle ids as an ``(n,)`` int64 array: -1 free, 0..H-1 a handle.
 
-    Raises ``ValueError`` when the length is not the vertex count, an id is below -1 or not whole,
-    or no vertex belongs to a handle.
+    Raises ``ValueError`` when the length is not the vertex count, an id is below -1, not whole or
+    (given n_handles) not below n_handles, or no vertex belongs to a handle.
     """
     ids_raw = np.asarray(handle_ids)
     if ids_raw.ndim != 1 or ids_raw.shape[0] != n_vertices:
@@ -58,6 +58,8 @@ def check_handle_ids(handle_ids, n_vertices):
         raise ValueError(f"Handle ids must be -1 (free) or a handle number >= 0, found {int(ids.min())}.")
     if ids.max() < 0:
         raise ValueError("No vertex belongs to a handle: at least one handle vertex is needed to deform.")
+    if n_handles is not None and ids.max() >= n_handles:
+        raise ValueError(f"Handle ids must be below the handle count {n_handles}, found {int(ids.max())}.")
     return ids
 
 

@@ -1,0 +1,296 @@
+"""What every entry point shares: bind an object, update it from its Empties, reset, apply, unbind.
+
+Operators, the live modal and the persistent handlers call these functions and nothing else. Each
+raises ``ValueError`` with one sentence for the artist; nothing is written to the object before the
+step that can fail has succeeded. The factorised deformer of a bound object is kept in memory here
+(``Binding``) and rebuilt lazily from what the file stores: the rest shape attribute, the handles and
+their bind matrices.
+"""
+
+import time
+
+import numpy as np
+
+from . import mesh_data
+from .core import Deformer
+
+#: The core's name of each stage the panel offers.
+CORE_STAGE = {"RESULT": "result", "REST": "rest", "SMOOTH": "smooth", "SMOOTH_DEFORMED": "smooth-deformed"}
+
+
+class Binding:
+    """The in-memory state of one bound object: its deformer and what it last wrote.
+
+    deformer: the core ``Deformer`` (float32 moves); fingerprint, signature: the topology and the
+    handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None.
+    """
+
+    def __init__(self, deformer, fingerprint, signature):
+        self.deformer = deformer
+        self.fingerprint = fingerprint
+        self.signature = signature
+        self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
+        self.shown = None
+
+
+_bindings = {}
+
+
+def forget_all():
+    """Drop every in-memory binding (a new file was loaded); they are rebuilt when next needed."""
+    _bindings.clear()
+
+
+def _key(ob):
+    return ob.session_uid
+
+
+# ------------------------------------------------------------------------ reading the object
+def check_can_deform(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+    if ob is None or ob.type != "MESH":
+        raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
+    if ob.mode == "EDIT":
+        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    if not len(ob.detail_deform.handles):
+        raise ValueError(f"{ob.name} has no handles: add one (vertex group and Empty) first.")
+
+
+def handle_signature(settings):
+    """Return a text naming the handles' vertex groups in order (a change of it means rebind)."""
+    return "\x1f".join(item.vertex_group for item in settings.handles)
+
+
+def handle_ids(ob):
+    """Return ``((n,) int handle ids, [problem sentences])`` from the handles' vertex groups.
+
+    A vertex belongs to the handle whose group gives it the largest weight above 0 (ties: the first
+    handle in the list); -1 means free. A handle without a usable group gets no vertex, and a
+    problem sentence says so.
+    """
+    handles = ob.detail_deform.handles
+    weights = mesh_data.group_weights(ob, [item.vertex_group for item in handles])
+    problems = []
+    for number, (item, row) in enumerate(zip(handles, weights, strict=True), start=1):
+        if not item.vertex_group:
+            problems.append(f"Handle {number} has no vertex group and moves nothing.")
+        elif ob.vertex_groups.get(item.vertex_group) is None:
+            problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' does not exist.")
+        elif not (row > 0).any():
+            problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' has no vertex.")
+    ids = np.where(weights.max(axis=0) > 0, np.argmax(weights, axis=0), -1)
+    return ids, problems
+
+
+def empty_in_scene(empty):
+    """Return the handle's Empty if it still exists in some scene, else None (a fixed anchor)."""
+    try:
+        return empty if empty is not None and empty.users_scene else None
+    except ReferenceError:
+        return None
+
+
+def handle_transforms(ob):
+    """Return the ``(H, 4, 4)`` motions of the handles in the mesh's own space.
+
+    For an Empty E: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @ ob.matrix_world``; a handle
+    with no Empty (or one deleted since) is a fixed anchor, the identity. An Empty assigned after
+    bind starts from where it is now (its bind matrix is taken on first use).
+    """
+    world = np.array(ob.matrix_world, dtype=np.float64)
+    world_inverse = np.linalg.inv(world)
+    handles = ob.detail_deform.handles
+    transforms = np.repeat(np.eye(4)[None], len(handles), axis=0)
+    for h, item in enumerate(handles):
+        empty = empty_in_scene(item.empty)
+        if empty is None:
+            continue
+        if item.bind_empty != empty:
+            item.bind_matrix = empty.matrix_world.copy()
+            item.bind_empty = empty
+        bind_inverse = np.linalg.inv(np.array(item.bind_matrix, dtype=np.float64))
+        transforms[h] = world_inverse @ np.array(empty.matrix_world, dtype=np.float64) @ bind_inverse @ world
+    return transforms
+
+
+# ------------------------------------------------------------------------------- binding
+def bind(ob, progress=None):
+    """Bind ob: keep (or store) its rest shape S, factor the system, take the Empties' bind matrices.
+
+    progress: optional callable taking the fraction done. Returns ``(Binding, [warning sentences])``.
+    Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose Empty is
+    unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
+    """
+    check_can_deform(ob)
+    started = time.perf_counter()
+    mesh, settings = ob.data, ob.detail_deform
+    stored_rest = mesh_data.read_rest(mesh)
+    rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
+    triangles = mesh_data.read_triangles(mesh)
+    if not len(triangles):
+        raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
+    ids, problems = handle_ids(ob)
+    if ids.max() < 0:
+        raise ValueError(f"No handle of {ob.name} has any vertex: assign vertices to the handles' vertex groups.")
+    deformer = Deformer(rest, triangles, ids, progress, dtype=np.float32, n_handles=len(settings.handles))
+
+    if stored_rest is None:
+        mesh_data.store_rest(mesh, rest)
+    for item in settings.handles:
+        empty = empty_in_scene(item.empty)
+        if empty is not None and item.bind_empty != empty:
+            item.bind_matrix = empty.matrix_world.copy()
+            item.bind_empty = empty
+    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(settings))
+    _bindings[_key(ob)] = binding
+    settings.is_bound = True
+    settings.vertex_count = len(mesh.vertices)
+    settings.triangle_count = len(triangles)
+    settings.topology_hash = binding.fingerprint
+    settings.handle_signature = binding.signature
+    settings.handle_count = len(settings.handles)
+    settings.bind_time = time.perf_counter() - started
+    warnings = problems + deformer.warnings
+    if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
+        warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
+    return binding, warnings
+
+
+def ensure_binding(ob):
+    """Return the object's ``Binding``, rebuilding it from the file's data if needed.
+
+    Raises ``ValueError`` when ob is not bound, is in Edit Mode, or its topology changed since bind.
+    A change of the handles' vertex groups rebinds.
+    """
+    check_can_deform(ob)
+    settings = ob.detail_deform
+    if not settings.is_bound:
+        raise ValueError(f"{ob.name} is not bound: press Bind first.")
+    fingerprint = mesh_data.topology_fingerprint(ob.data)
+    if fingerprint != settings.topology_hash:
+        raise ValueError(
+            f"The faces or vertex count of {ob.name} changed since it was bound "
+            f"({len(ob.data.vertices)} vertices now, {settings.vertex_count} then): "
+            "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
+        )
+    binding = _bindings.get(_key(ob))
+    if binding is None or binding.fingerprint != fingerprint or binding.signature != handle_signature(settings):
+        binding, _warnings = bind(ob)
+    return binding
+
+
+# ------------------------------------------------------------------------------- updating
+def update(ob, only_if_changed=False):
+    """Write the chosen stage of ob from its Empties' current transforms; return True if written.
+
+    only_if_changed: skip the write when neither the stage nor any transform changed since the last
+    one (the live paths). Raises ``ValueError`` without touching the mesh when it cannot update.
+    """
+    binding = ensure_binding(ob)
+    started = time.perf_counter()
+    settings = ob.detail_deform
+    transforms = handle_transforms(ob)
+    stage = settings.stage
+    if only_if_changed and binding.shown is not None:
+        shown_stage, shown_transforms = binding.shown
+        if shown_stage == stage and np.array_equal(shown_transforms, transforms):
+            return False
+    positions = _stage_positions(binding, stage, transforms)
+    if not np.isfinite(positions).all():
+        raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
+    mesh_data.write_positions(ob.data, positions)
+    binding.shown = (stage, transforms)
+    settings.update_time = time.perf_counter() - started
+    return True
+
+
+def _stage_positions(binding, stage, transforms):
+    """Return the ``(n, 3)`` positions of one panel stage for ``(H, 4, 4)`` transforms."""
+    deformer = binding.deformer
+    if stage == "RESULT":
+        return deformer.deform(transforms, out=binding.buffer)
+    return deformer.stage(CORE_STAGE[stage], transforms)
+
+
+def show_stage_after_change(ob, context):
+    """The stage property changed: show the new stage at once if ob is bound (silently otherwise)."""
+    if ob.detail_deform.is_bound:
+        try:
+            update(ob)
+        except ValueError as error:
+            print(f"Detail Deform: {error}")
+
+
+# ---------------------------------------------------------------------- ending a binding
+def reset(ob):
+    """Write the stored rest shape S back into the mesh exactly. Raises ``ValueError`` without one."""
+    if ob is None or ob.type != "MESH":
+        raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
+    if ob.mode == "EDIT":
+        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    rest = mesh_data.read_rest(ob.data)
+    if rest is None:
+        raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
+    mesh_data.write_positions(ob.data, rest)
+    forget_shown(ob)
+
+
+def forget_shown(ob):
+    """Note that the mesh no longer shows the last update, so the live paths write the next one."""
+    binding = _bindings.get(_key(ob))
+    if binding is not None:
+        binding.shown = None
+
+
+def _drop_binding(ob):
+    settings = ob.detail_deform
+    _bindings.pop(_key(ob), None)
+    mesh_data.drop_rest(ob.data)
+    settings.is_bound = False
+    settings.live = False
+    for item in settings.handles:
+        item.bind_empty = None
+
+
+def unbind(ob):
+    """Restore the rest shape and drop the binding; the handles, groups and Empties stay."""
+    reset(ob)
+    _drop_binding(ob)
+
+
+def apply(ob):
+    """Keep the shape the mesh shows as its new rest and drop the binding."""
+    check_can_deform(ob)
+    if not ob.detail_deform.is_bound:
+        raise ValueError(f"{ob.name} is not bound: there is nothing to apply.")
+    _drop_binding(ob)
+
+
+# ------------------------------------------------------------------------------ live switch
+def live_switched(ob, context):
+    """The live switch changed: bind on switching on if needed (and switch off again on failure)."""
+    settings = ob.detail_deform
+    if not settings.live:
+        return
+    try:
+        if not settings.is_bound:
+            bind(ob)
+        update(ob)
+    except ValueError as error:
+        print(f"Detail Deform: {error}")
+        settings.live = False
+
+
+def follow_live_objects(scene):
+    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers)."""
+    for ob in scene.objects:
+        if ob.type != "MESH" or ob.mode == "EDIT":
+            continue
+        settings = ob.detail_deform
+        if not (settings.live and settings.is_bound):
+            continue
+        try:
+            update(ob, only_if_changed=True)
+        except ValueError as error:
+            print(f"Detail Deform: live update of {ob.name} stopped: {error}")
+            settings.live = False

@@ -1,0 +1,192 @@
+"""Live editing: the modal operator of the design, and the persistent handlers of the live switch.
+
+``LiveSession`` holds the per-tick work as plain methods, so tests call them directly (in background
+mode Blender runs ``execute`` and never ``modal``). The modal refers to its object by name and looks
+it up on every tick, so undo, redo, deletion and file loads never leave it holding a stale pointer.
+"""
+
+import time
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import binding, mesh_data
+
+#: Increased on every file load, so a session knows the file it started in is gone.
+_file_generation = [0]
+
+
+class LiveSession:
+    """One live editing session on one mesh object: start, tick on every timer event, end.
+
+    Starting binds the object if needed and keeps its shape from before, ``(n, 3)`` float32, for
+    cancel. ``tick`` returns "updated", "idle" or a sentence saying why the session has to end.
+    """
+
+    def __init__(self, ob):
+        if ob is not None and ob.type == "MESH" and not ob.detail_deform.is_bound:
+            binding.bind(ob)
+        self.binding = binding.ensure_binding(ob)
+        self.object_name = ob.name
+        self.session_uid = ob.session_uid
+        self.before = mesh_data.read_positions(ob.data).copy()
+        self.generation = _file_generation[0]
+        self.updates = 0
+        self.last_update_seconds = 0.0
+
+    def object(self):
+        """Return the session's object, or None if it was deleted, renamed away or the file changed."""
+        if self.generation != _file_generation[0]:
+            return None
+        ob = bpy.data.objects.get(self.object_name)
+        return ob if ob is not None and ob.session_uid == self.session_uid else None
+
+    def tick(self):
+        """Update the mesh if a handle moved; return "updated", "idle" or why the session must end."""
+        ob = self.object()
+        if ob is None:
+            return f"{self.object_name} is gone (deleted, or another file was loaded)."
+        if ob.mode == "EDIT":
+            return f"{ob.name} entered Edit Mode."
+        started = time.perf_counter()
+        try:
+            written = binding.update(ob, only_if_changed=True)
+        except ValueError as error:
+            return str(error)
+        if not written:
+            return "idle"
+        self.updates += 1
+        self.last_update_seconds = time.perf_counter() - started
+        return "updated"
+
+    def cancel(self):
+        """Restore the shape from before the session (if the object is still there and unchanged)."""
+        ob = self.object()
+        if ob is not None and ob.mode != "EDIT" and len(ob.data.vertices) == len(self.before):
+            mesh_data.write_positions(ob.data, self.before)
+            binding.forget_shown(ob)
+
+    def confirm(self):
+        """Keep the result (the operator's undo step records it)."""
+
+    def header(self):
+        """Return the text for the 3D View header while the session runs."""
+        deformer = self.binding.deformer
+        return (
+            f"Detail Deform Live: {deformer.n_vertices} vertices, {deformer.n_handles} handles, "
+            f"last update {1e3 * self.last_update_seconds:.1f} ms  |  Enter/Space: keep   Esc/Right-click: restore"
+        )
+
+
+class OBJECT_OT_detail_deform_live(bpy.types.Operator):
+    """Deform live while you move the handles' Empties (G, R, S); Enter or Space keeps, Esc restores"""
+
+    bl_idname = "object.detail_deform_live"
+    bl_label = "Live"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == "MESH" and ob.mode != "EDIT"
+
+    def _start(self, context):
+        try:
+            self._session = LiveSession(context.active_object)
+        except ValueError as error:
+            self.report({"ERROR"}, str(error))
+            return False
+        return True
+
+    def execute(self, context):
+        """Without a window (scripts, background): one update from the Empties as they are."""
+        if not self._start(context):
+            return {"CANCELLED"}
+        status = self._session.tick()
+        if status not in ("updated", "idle"):
+            self.report({"ERROR"}, status)
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        if not self._start(context):
+            return {"CANCELLED"}
+        self._timer = context.window_manager.event_timer_add(1 / 60, window=context.window)
+        context.window_manager.modal_handler_add(self)
+        self._set_header(context, self._session.header())
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "TIMER":
+            status = self._session.tick()
+            if status == "updated":
+                self._set_header(context, self._session.header())
+            elif status != "idle":
+                self._finish(context)
+                self.report({"WARNING"}, f"Live editing ended: {status}")
+                return {"CANCELLED"}
+            return {"PASS_THROUGH"}
+        if event.value == "PRESS" and event.type in {"ESC", "RIGHTMOUSE"}:
+            self._session.cancel()
+            self._finish(context)
+            return {"CANCELLED"}
+        if event.value == "PRESS" and event.type in {"RET", "NUMPAD_ENTER", "SPACE"}:
+            self._session.confirm()
+            self._finish(context)
+            return {"FINISHED"}
+        return {"PASS_THROUGH"}
+
+    def cancel(self, context):
+        """Blender ends the modal (a file load, the window closing): restore if the file is the same."""
+        self._session.cancel()
+        self._finish(context)
+
+    def _finish(self, context):
+        if getattr(self, "_timer", None) is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+        self._set_header(context, None)
+
+    @staticmethod
+    def _set_header(context, text):
+        if context.area is not None:
+            context.area.header_text_set(text)
+
+
+@persistent
+def _on_depsgraph_update(scene, depsgraph):
+    if any(update.is_updated_transform for update in depsgraph.updates):
+        binding.follow_live_objects(scene)
+
+
+@persistent
+def _on_frame_change(scene, depsgraph=None):
+    binding.follow_live_objects(scene)
+
+
+@persistent
+def _on_load_pre(*_args):
+    _file_generation[0] += 1
+    binding.forget_all()
+
+
+HANDLERS = (
+    (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
+    (bpy.app.handlers.frame_change_post, _on_frame_change),
+    (bpy.app.handlers.load_pre, _on_load_pre),
+)
+
+CLASSES = (OBJECT_OT_detail_deform_live,)
+
+
+def register():
+    for handler_list, function in HANDLERS:
+        if function not in handler_list:
+            handler_list.append(function)
+
+
+def unregister():
+    for handler_list, function in HANDLERS:
+        if function in handler_list:
+            handler_list.remove(function)
+

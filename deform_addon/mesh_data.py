@@ -1,0 +1,102 @@
+"""Reading and writing a Blender mesh as numpy arrays, without a per-vertex Python loop.
+
+Positions are ``(n, 3)`` float32 (what Blender stores); triangles ``(m, 3)`` int from
+``mesh.loop_triangles`` so quads and n-gons work. The rest shape S lives in a float-vector point
+attribute, so it is saved with the file, survives undo, and is never overwritten by a result.
+"""
+
+import zlib
+
+import numpy as np
+
+#: The point attribute that holds the rest shape S of a bound mesh.
+REST_ATTRIBUTE = "detail_deform_rest"
+
+
+def shown_key(mesh):
+    """Return the shape key whose positions show in the mesh (the basis), or None without keys."""
+    keys = mesh.shape_keys
+    return keys.reference_key if keys is not None and len(keys.key_blocks) else None
+
+
+def read_positions(mesh):
+    """Return the ``(n, 3)`` float32 positions that show: the basis key's with shape keys, else the mesh's."""
+    positions = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    key = shown_key(mesh)
+    if key is not None:
+        key.data.foreach_get("co", positions)
+    else:
+        mesh.attributes["position"].data.foreach_get("vector", positions)
+    return positions.reshape(-1, 3)
+
+
+def write_positions(mesh, positions):
+    """Write ``(n, 3)`` positions where they show (the basis key too, with shape keys); tag the update."""
+    flat = np.ascontiguousarray(positions, dtype=np.float32).ravel()
+    mesh.attributes["position"].data.foreach_set("vector", flat)
+    key = shown_key(mesh)
+    if key is not None:
+        key.data.foreach_set("co", flat)
+    mesh.update()
+
+
+def read_triangles(mesh):
+    """Return the ``(m, 3)`` int64 vertex indices of the mesh's loop triangles."""
+    mesh.calc_loop_triangles()
+    corners = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
+    mesh.loop_triangles.foreach_get("vertices", corners)
+    return corners.reshape(-1, 3).astype(np.int64)
+
+
+def topology_fingerprint(mesh):
+    """Return a short text that changes when the vertex count or any face's corners change."""
+    corners = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", corners)
+    sizes = np.empty(len(mesh.polygons), dtype=np.int32)
+    mesh.polygons.foreach_get("loop_total", sizes)
+    checksum = zlib.crc32(sizes.tobytes(), zlib.crc32(corners.tobytes()))
+    return f"{len(mesh.vertices)}:{len(mesh.polygons)}:{checksum:08x}"
+
+
+def read_rest(mesh):
+    """Return the stored ``(n, 3)`` float32 rest shape, or None when the mesh holds none."""
+    attribute = mesh.attributes.get(REST_ATTRIBUTE)
+    if attribute is None or attribute.domain != "POINT" or attribute.data_type != "FLOAT_VECTOR":
+        return None
+    rest = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    attribute.data.foreach_get("vector", rest)
+    return rest.reshape(-1, 3)
+
+
+def store_rest(mesh, positions):
+    """Store ``(n, 3)`` positions as the rest shape attribute (replacing any stored one)."""
+    drop_rest(mesh)
+    attribute = mesh.attributes.new(REST_ATTRIBUTE, "FLOAT_VECTOR", "POINT")
+    attribute.data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+
+
+def drop_rest(mesh):
+    """Remove the rest shape attribute, if any."""
+    attribute = mesh.attributes.get(REST_ATTRIBUTE)
+    if attribute is not None:
+        mesh.attributes.remove(attribute)
+
+
+def group_weights(ob, group_names):
+    """Return ``(len(group_names), n)`` float32 weights of the named vertex groups (0 where absent).
+
+    A name that is no vertex group of ``ob`` gives a row of zeros. This holds the add-on's only
+    per-vertex loop: Blender has no bulk read of vertex group weights (about 0.1 s at 160k vertices).
+    """
+    groups = [ob.vertex_groups.get(name) if name else None for name in group_names]
+    wanted = {group.index for group in groups if group is not None}
+    weights = np.zeros((len(group_names), len(ob.data.vertices)), dtype=np.float32)
+    entries = [(g.group, v.index, g.weight) for v in ob.data.vertices for g in v.groups if g.group in wanted]
+    if not entries:
+        return weights
+    table = np.array(entries, dtype=np.float64)
+    for row, group in enumerate(groups):
+        if group is not None:
+            mine = table[:, 0] == group.index
+            weights[row, table[mine, 1].astype(np.int64)] = table[mine, 2]
+    return weights

@@ -1,0 +1,201 @@
+"""The add-on's operators (``bpy.ops.object.detail_deform_*``): thin wrappers over ``binding``."""
+
+import bpy
+import numpy as np
+from bpy.props import StringProperty
+from mathutils import Matrix, Vector
+
+from . import binding
+
+
+class _ObjectOperator:
+    """Shared poll and error reporting: each operator acts on the active mesh object."""
+
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == "MESH"
+
+    def run(self, context, step, done_message=None):
+        """Call ``step(ob)``; report a ValueError as an error, return the operator's result set."""
+        try:
+            step(context.active_object)
+        except ValueError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if done_message:
+            self.report({"INFO"}, done_message)
+        return {"FINISHED"}
+
+
+class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
+    """Store the rest shape, take the Empties' bind matrices and factor the deformation (rebinds if bound)"""
+
+    bl_idname = "object.detail_deform_bind"
+    bl_label = "Bind"
+
+    def execute(self, context):
+        window_manager = context.window_manager
+        window_manager.progress_begin(0.0, 1.0)
+        try:
+            ob = context.active_object
+            _binding, warnings = binding.bind(ob, progress=window_manager.progress_update)
+            binding.update(ob)
+        except ValueError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            window_manager.progress_end()
+        for warning in warnings:
+            self.report({"WARNING"}, warning)
+        settings = ob.detail_deform
+        counts = f"{settings.vertex_count} vertices and {settings.handle_count} handles"
+        self.report({"INFO"}, f"Bound {counts} in {settings.bind_time:.2f} s.")
+        return {"FINISHED"}
+
+
+class OBJECT_OT_detail_deform_update(_ObjectOperator, bpy.types.Operator):
+    """Deform the mesh from the Empties' current transforms (writes the chosen stage)"""
+
+    bl_idname = "object.detail_deform_update"
+    bl_label = "Update"
+
+    def execute(self, context):
+        return self.run(context, binding.update)
+
+
+class OBJECT_OT_detail_deform_reset(_ObjectOperator, bpy.types.Operator):
+    """Write the stored rest shape back into the mesh exactly"""
+
+    bl_idname = "object.detail_deform_reset"
+    bl_label = "Reset"
+
+    def execute(self, context):
+        return self.run(context, binding.reset)
+
+
+class OBJECT_OT_detail_deform_apply(_ObjectOperator, bpy.types.Operator):
+    """Keep the current shape as the new rest shape and drop the binding"""
+
+    bl_idname = "object.detail_deform_apply"
+    bl_label = "Apply"
+
+    def execute(self, context):
+        return self.run(context, binding.apply, "The deformed shape is now the rest shape.")
+
+
+class OBJECT_OT_detail_deform_unbind(_ObjectOperator, bpy.types.Operator):
+    """Restore the rest shape and drop the binding (handles, groups and Empties stay)"""
+
+    bl_idname = "object.detail_deform_unbind"
+    bl_label = "Unbind"
+
+    def execute(self, context):
+        return self.run(context, binding.unbind)
+
+
+class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
+    """Make the selected vertices a new handle: a vertex group and an Empty at their centroid"""
+
+    bl_idname = "object.detail_deform_add_handle"
+    bl_label = "Add Handle from Selection"
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == "MESH" and ob.mode == "EDIT"
+
+    def execute(self, context):
+        ob = context.active_object
+        ob.update_from_editmode()
+        selected = np.zeros(len(ob.data.vertices), dtype=bool)
+        ob.data.vertices.foreach_get("select", selected)
+        if not selected.any():
+            self.report({"ERROR"}, "Select the vertices of the new handle first.")
+            return {"CANCELLED"}
+        number = len(ob.detail_deform.handles) + 1
+        bpy.ops.object.mode_set(mode="OBJECT")
+        try:
+            indices = np.flatnonzero(selected)
+            group = ob.vertex_groups.new(name=f"Handle {number}")
+            group.add(indices.tolist(), 1.0, "REPLACE")
+            positions = np.empty(len(ob.data.vertices) * 3, dtype=np.float32)
+            ob.data.vertices.foreach_get("co", positions)
+            chosen = positions.reshape(-1, 3)[indices]
+            empty = new_empty(ob, f"{ob.name} {group.name}", chosen)
+            item = ob.detail_deform.handles.add()
+            item.vertex_group, item.empty = group.name, empty
+            ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
+        finally:
+            bpy.ops.object.mode_set(mode="EDIT")
+        self.report({"INFO"}, f"Added {group.name}: {len(indices)} vertices, moved by {empty.name}.")
+        return {"FINISHED"}
+
+
+class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator):
+    """Remove the active handle from the list (its vertex group and Empty stay)"""
+
+    bl_idname = "object.detail_deform_remove_handle"
+    bl_label = "Remove Handle"
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == "MESH" and len(ob.detail_deform.handles) > 0
+
+    def execute(self, context):
+        settings = context.active_object.detail_deform
+        settings.handles.remove(settings.active_handle_index)
+        settings.active_handle_index = min(settings.active_handle_index, len(settings.handles) - 1)
+        return {"FINISHED"}
+
+
+def new_empty(ob, name, local_points):
+    """Return a new Empty at the centroid of ``(k, 3)`` points given in ob's space, sized to them.
+
+    It is linked to ob's first collection (the scene's if ob is in none).
+    """
+    centroid = local_points.mean(axis=0)
+    empty = bpy.data.objects.new(name, None)
+    empty.empty_display_type = "SPHERE"
+    radius = float(np.linalg.norm(local_points - centroid, axis=1).max())
+    scale = max(ob.matrix_world.to_scale())
+    empty.empty_display_size = max(radius * scale, 1e-3 * max(ob.dimensions) or 0.1)
+    empty.matrix_world = ob.matrix_world @ Matrix.Translation(Vector(centroid.tolist()))
+    collections = ob.users_collection or (bpy.context.scene.collection,)
+    collections[0].objects.link(empty)
+    return empty
+
+
+class OBJECT_OT_detail_deform_import_handles(_ObjectOperator, bpy.types.Operator):
+    """Create handles from a deformation survey .sel file (with an optional .def pose) or a handles .json"""
+
+    bl_idname = "object.detail_deform_import_handles"
+    bl_label = "Import Handles"
+
+    filepath: StringProperty(name="Handles File", subtype="FILE_PATH", description=".sel labels or .json handles")
+    def_filepath: StringProperty(name="Pose File", subtype="FILE_PATH", description="Optional .def pose for a .sel")
+    filter_glob: StringProperty(default="*.sel;*.json", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        from .handle_import import import_handles
+
+        return self.run(context, lambda ob: import_handles(ob, self.filepath, self.def_filepath or None))
+
+
+CLASSES = (
+    OBJECT_OT_detail_deform_bind,
+    OBJECT_OT_detail_deform_update,
+    OBJECT_OT_detail_deform_reset,
+    OBJECT_OT_detail_deform_apply,
+    OBJECT_OT_detail_deform_unbind,
+    OBJECT_OT_detail_deform_add_handle,
+    OBJECT_OT_detail_deform_remove_handle,
+    OBJECT_OT_detail_deform_import_handles,
+)

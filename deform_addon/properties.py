@@ -1,0 +1,87 @@
+"""The data Detail Deform keeps on an object, saved with the .blend: ``Object.detail_deform``."""
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+#: Which surface of the method the mesh shows (the course's four pictures).
+STAGE_ITEMS = [
+    ("RESULT", "Result", "S': the smooth deformed surface with the details added back"),
+    ("REST", "Rest", "S: the mesh as it was bound"),
+    ("SMOOTH", "Smooth", "B: the rest mesh with its details smoothed away"),
+    ("SMOOTH_DEFORMED", "Smooth Deformed", "B': the smooth surface deformed by the handles, without details"),
+]
+
+
+def _redraw_stage(settings, context):
+    from . import binding
+
+    binding.show_stage_after_change(settings.id_data, context)
+
+
+def _toggle_live(settings, context):
+    from . import binding
+
+    binding.live_switched(settings.id_data, context)
+
+
+class DetailDeformHandle(bpy.types.PropertyGroup):
+    """One handle: the vertices of a vertex group, moved by an Empty (no Empty: a fixed anchor)."""
+
+    vertex_group: StringProperty(name="Vertex Group", description="The vertices this handle moves")
+    empty: PointerProperty(
+        name="Empty",
+        type=bpy.types.Object,
+        description="The object whose motion moves the handle; none keeps the handle fixed at rest",
+    )
+    bind_matrix: FloatVectorProperty(
+        name="Bind Matrix", size=(4, 4), subtype="MATRIX", description="The Empty's world matrix at bind"
+    )
+    bind_empty: PointerProperty(
+        name="Bound Empty", type=bpy.types.Object, description="The Empty that bind_matrix belongs to"
+    )
+
+
+class DetailDeformSettings(bpy.types.PropertyGroup):
+    """The binding of one mesh object: handles, the stage shown, the live switch and the status."""
+
+    handles: CollectionProperty(type=DetailDeformHandle)
+    active_handle_index: IntProperty(name="Active Handle")
+    stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default="RESULT", update=_redraw_stage)
+    live: BoolProperty(
+        name="Live",
+        description="Follow the Empties on every change and frame, like a modifier (the object must be bound)",
+        default=False,
+        update=_toggle_live,
+    )
+    is_bound: BoolProperty(name="Bound", default=False)
+    vertex_count: IntProperty(name="Vertices", description="Vertex count at bind")
+    triangle_count: IntProperty(name="Triangles", description="Triangle count at bind")
+    topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
+    handle_count: IntProperty(name="Handles", description="Handles at bind")
+    handle_signature: StringProperty(description="Vertex groups of the handles at bind")
+    bind_time: FloatProperty(name="Bind Time", unit="TIME_ABSOLUTE", precision=3)
+    update_time: FloatProperty(name="Update Time", unit="TIME_ABSOLUTE", precision=4)
+
+
+CLASSES = (DetailDeformHandle, DetailDeformSettings)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.detail_deform = PointerProperty(type=DetailDeformSettings)
+
+
+def unregister():
+    del bpy.types.Object.detail_deform
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,80 @@
+"""The panel: in the Properties editor's Object Data tab and in the 3D View's sidebar."""
+
+import bpy
+
+
+class DETAILDEFORM_UL_handles(bpy.types.UIList):
+    """One row per handle: its vertex group and the Empty that moves it."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        ob = data.id_data
+        row = layout.row(align=True)
+        row.prop_search(item, "vertex_group", ob, "vertex_groups", text="", icon="GROUP_VERTEX")
+        row.prop(item, "empty", text="", icon="EMPTY_AXIS")
+
+
+def draw_detail_deform(layout, ob):
+    """Draw the whole Detail Deform interface for mesh object ob into layout."""
+    settings = ob.detail_deform
+    layout.label(text="Handles")
+    row = layout.row()
+    row.template_list("DETAILDEFORM_UL_handles", "", settings, "handles", settings, "active_handle_index", rows=3)
+    column = row.column(align=True)
+    column.operator("object.detail_deform_add_handle", icon="ADD", text="")
+    column.operator("object.detail_deform_remove_handle", icon="REMOVE", text="")
+    column.separator()
+    column.operator("object.detail_deform_import_handles", icon="IMPORT", text="")
+
+    row = layout.row(align=True)
+    row.scale_y = 1.3
+    if settings.is_bound:
+        row.operator("object.detail_deform_bind", text="Rebind", icon="FILE_REFRESH")
+        row.operator("object.detail_deform_unbind", text="Unbind", icon="UNLINKED")
+    else:
+        row.operator("object.detail_deform_bind", text="Bind", icon="LINKED")
+
+    column = layout.column()
+    column.enabled = settings.is_bound
+    row = column.row(align=True)
+    row.operator("object.detail_deform_live", text="Live Edit", icon="PLAY")
+    row.prop(settings, "live", text="Follow Empties", toggle=True, icon="AUTO")
+    column.prop(settings, "stage")
+    row = column.row(align=True)
+    row.operator("object.detail_deform_update", icon="FILE_REFRESH")
+    row.operator("object.detail_deform_reset", icon="LOOP_BACK")
+    row.operator("object.detail_deform_apply", icon="CHECKMARK")
+
+    box = layout.box()
+    if settings.is_bound:
+        box.label(text=f"Bound: {settings.vertex_count} vertices, {settings.handle_count} handles", icon="CHECKMARK")
+        box.label(text=f"Bind {settings.bind_time:.2f} s, last update {1e3 * settings.update_time:.1f} ms")
+    else:
+        box.label(text="Not bound", icon="INFO")
+
+
+class _DetailDeformPanel:
+    bl_label = "Detail Deform"
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == "MESH"
+
+    def draw(self, context):
+        draw_detail_deform(self.layout, context.active_object)
+
+
+class DATA_PT_detail_deform(_DetailDeformPanel, bpy.types.Panel):
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "data"
+    bl_options = {"DEFAULT_CLOSED"}
+
+
+class VIEW3D_PT_detail_deform(_DetailDeformPanel, bpy.types.Panel):
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Detail Deform"
+
+
+CLASSES = (DETAILDEFORM_UL_handles, DATA_PT_detail_deform, VIEW3D_PT_detail_deform)

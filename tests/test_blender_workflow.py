@@ -1,0 +1,147 @@
+"""The artist's workflow through the operators: bind, move Empties, update, stages, reset, apply."""
+
+import bpy
+import numpy as np
+import pytest
+from blender_scene import add_handle, evaluated_positions, grid, mesh_object, positions
+from mathutils import Matrix
+
+from deform_addon.core import Deformer
+
+
+@pytest.fixture
+def bent_grid(empty_scene):
+    """A bumpy quad grid with a fixed strip (no Empty) at x < -0.7 and a moving strip at x > 0.7."""
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    return ob, empty, vertices
+
+
+def core_result(ob, vertices, handle_ids, transforms):
+    """S' of the core engine for the same mesh (triangulated as Blender does) and transforms."""
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    return Deformer(vertices, triangles, handle_ids).deform(transforms)
+
+
+def test_bind_update_matches_core_and_reset_restores(bent_grid):
+    ob, empty, vertices = bent_grid
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert ob.detail_deform.is_bound and ob.detail_deform.vertex_count == len(vertices)
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # binding moves nothing
+
+    motion = Matrix.Translation((0.0, 0.0, 0.5)) @ Matrix.Rotation(0.4, 4, "Y")
+    pivot = empty.matrix_world.translation.copy()
+    empty.matrix_world = Matrix.Translation(pivot) @ motion @ Matrix.Translation(-pivot) @ empty.matrix_world
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 0] < -0.7], ids[vertices[:, 0] > 0.7] = 0, 1
+    T = np.stack([np.eye(4), np.array(Matrix.Translation(pivot) @ motion @ Matrix.Translation(-pivot))])
+    expected = core_result(ob, vertices.astype(np.float32).astype(np.float64), ids, T)
+    np.testing.assert_allclose(positions(ob), expected, atol=1e-5)
+    np.testing.assert_allclose(evaluated_positions(ob), expected, atol=1e-5)
+    assert not np.allclose(positions(ob), vertices, atol=1e-3)
+
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):
+    ob, empty, vertices = bent_grid
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    deformer = glue.binding.ensure_binding(ob).deformer
+    shown = {}
+    for stage in ("REST", "SMOOTH", "SMOOTH_DEFORMED", "RESULT"):
+        ob.detail_deform.stage = stage
+        assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+        shown[stage] = positions(ob)
+    np.testing.assert_array_equal(shown["REST"], vertices.astype(np.float32))
+    np.testing.assert_allclose(shown["SMOOTH"], deformer.smooth_rest, atol=1e-6)
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(shown["SMOOTH_DEFORMED"][tip], shown["SMOOTH"][tip] + [0, 0, 0.5], atol=1e-5)
+    np.testing.assert_allclose(shown["RESULT"][tip], vertices[tip] + [0, 0, 0.5], atol=1e-5)
+    # B has lost the bumps of S: its grid Laplacian in the free middle is far smaller
+    def roughness(points):
+        z = points[:, 2].reshape(21, 21)[1:-1, 8:13]
+        full = points[:, 2].reshape(21, 21)
+        laplacian = full[:-2, 8:13] + full[2:, 8:13] + full[1:-1, 7:12] + full[1:-1, 9:14] - 4 * z
+        return np.abs(laplacian).mean()
+
+    assert roughness(shown["SMOOTH"]) < 0.1 * roughness(vertices)
+
+
+def test_apply_makes_the_result_the_new_rest(bent_grid, glue):
+    ob, empty, _vertices = bent_grid
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    deformed = positions(ob)
+    assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}
+    assert not ob.detail_deform.is_bound
+    assert glue.mesh_data.REST_ATTRIBUTE not in ob.data.attributes
+    np.testing.assert_array_equal(positions(ob), deformed)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # binds the applied shape as rest
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), deformed.astype(np.float32))
+
+
+def test_unbind_restores_the_rest_shape(bent_grid, glue):
+    ob, empty, vertices = bent_grid
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
+    assert not ob.detail_deform.is_bound
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    with pytest.raises(RuntimeError, match="not bound"):
+        bpy.ops.object.detail_deform_update()
+
+
+def test_rebind_keeps_the_pose_and_the_rest(bent_grid, glue):
+    ob, empty, vertices = bent_grid
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.4
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    posed = positions(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    np.testing.assert_allclose(positions(ob), posed, atol=1e-6)
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+def test_add_handle_from_edit_mode_selection(empty_scene):
+    import bmesh  # importable only once bpy is
+
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    chosen = np.flatnonzero(vertices[:, 0] > 0.7)
+    bpy.ops.object.mode_set(mode="EDIT")
+    edit = bmesh.from_edit_mesh(ob.data)
+    for vertex in edit.verts:
+        vertex.select_set(vertex.index in set(chosen.tolist()))
+    bmesh.update_edit_mesh(ob.data)
+    assert bpy.ops.object.detail_deform_add_handle() == {"FINISHED"}
+    assert ob.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    item = ob.detail_deform.handles[0]
+    group = ob.vertex_groups[item.vertex_group]
+    members = [v.index for v in ob.data.vertices if any(g.group == group.index for g in v.groups)]
+    assert members == chosen.tolist()
+    np.testing.assert_allclose(item.empty.matrix_world.translation, vertices[chosen].mean(axis=0), atol=1e-5)
+
+
+def test_add_handle_without_selection_reports(empty_scene):
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="DESELECT")
+    with pytest.raises(RuntimeError, match="Select the vertices"):
+        bpy.ops.object.detail_deform_add_handle()
+    assert len(ob.detail_deform.handles) == 0
