@@ -1,0 +1,112 @@
+"""Messy meshes give finite results with untouched parts exactly at rest; bad input a clear ValueError."""
+
+import numpy as np
+import pytest
+from helpers_data import COURSE
+
+from deform_addon.core import Deformer
+from deform_addon.core.mesh_io import read_mesh
+
+
+@pytest.fixture(scope="module")
+def woody():
+    vertices, triangles = read_mesh(COURSE / "woody-hi.off")
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 1] < np.percentile(vertices[:, 1], 8)] = 0
+    ids[vertices[:, 1] > np.percentile(vertices[:, 1], 92)] = 1
+    return vertices, triangles, ids
+
+
+def lift(z=0.5 * 40):
+    T = np.stack([np.eye(4)] * 2)
+    T[1, 2, 3] = z
+    return T
+
+
+def test_loose_vertex_stays_exactly_at_rest(woody):
+    vertices, triangles, ids = woody
+    loose = np.array([[1.0, 2.0, 3.0]])
+    deformer = Deformer(np.vstack([vertices, loose]), triangles, np.r_[ids, -1])
+    result = deformer.deform(lift())
+    assert np.isfinite(result).all()
+    np.testing.assert_array_equal(result[-1], loose[0])
+    assert any("stay at rest" in w for w in deformer.warnings)
+
+
+def test_part_without_handle_stays_exactly_at_rest(woody):
+    vertices, triangles, ids = woody
+    copy = vertices + [500.0, 0.0, 0.0]
+    deformer = Deformer(
+        np.vstack([vertices, copy]),
+        np.vstack([triangles, triangles + len(vertices)]),
+        np.r_[ids, -np.ones(len(vertices), int)],
+    )
+    result = deformer.deform(lift())
+    np.testing.assert_array_equal(result[len(vertices) :], copy)
+    assert np.abs(result[: len(vertices)] - vertices).max() > 1.0
+    assert any(f"{len(vertices)} vertices" in w for w in deformer.warnings)
+
+
+def test_loose_handle_vertex_still_lands_on_its_target(woody):
+    vertices, triangles, ids = woody
+    deformer = Deformer(np.vstack([vertices, [[0.0, 0.0, 0.0]]]), triangles, np.r_[ids, 1])
+    np.testing.assert_array_equal(deformer.deform(lift(3.0))[-1], [0.0, 0.0, 3.0])
+
+
+def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody):
+    vertices, triangles, ids = woody
+    n = len(vertices)
+    # a coincident twin of vertex 0 in a zero-area face, a collinear (zero-area) face, and a needle
+    extra_vertices = np.array([vertices[0], vertices[0] + [1e-12, 0, 0], (vertices[1] + vertices[2]) / 2])
+    messy_vertices = np.vstack([vertices, extra_vertices])
+    extra_faces = np.array([[0, n, 1], [1, n + 2, 2], [0, 1, n + 1], [3, 3, 4]])
+    messy_triangles = np.vstack([triangles, extra_faces])
+    deformer = Deformer(messy_vertices, messy_triangles, np.r_[ids, -1, -1, -1])
+    result = deformer.deform(lift())
+    assert np.isfinite(result).all() and np.isfinite(deformer.smooth_deformed).all()
+    assert any("zero-area" in w for w in deformer.warnings)
+
+
+def test_non_manifold_edge_and_ngon_fans_are_fine(woody):
+    vertices, triangles, ids = woody
+    fin = np.vstack([vertices, [[0.0, 0.0, 30.0]]])
+    edge = triangles[len(triangles) // 2, :2]
+    deformer = Deformer(fin, np.vstack([triangles, [[edge[0], edge[1], len(vertices)]]]), np.r_[ids, -1])
+    assert np.isfinite(deformer.deform(lift())).all()
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda V, F, ids: (V, F, np.full(len(V), -1)), "No vertex belongs to a handle"),
+        (lambda V, F, ids: (V, F, ids[:-1]), "one label per vertex"),
+        (lambda V, F, ids: (V, np.vstack([F, [[0, 1, len(V)]]]), ids), "Triangle indices must lie in"),
+        (lambda V, F, ids: (V, np.vstack([F, [[0, 1, -1]]]), ids), "Triangle indices must lie in"),
+        (lambda V, F, ids: (np.vstack([V[:-1], [[np.nan, 0, 0]]]), F, ids), "NaN or infinite"),
+        (lambda V, F, ids: (np.vstack([V[:-1], [[np.inf, 0, 0]]]), F, ids), "NaN or infinite"),
+        (lambda V, F, ids: (V[:, :2], F, ids), r"\(n, 3\)"),
+        (lambda V, F, ids: (V, F[:, :2], ids), r"\(m, 3\)"),
+        (lambda V, F, ids: (V, F + 0.5, ids), "whole numbers"),
+        (lambda V, F, ids: (V, F, np.where(ids == 0, -2, ids)), "-1 \\(free\\)"),
+        (lambda V, F, ids: (V, np.zeros((0, 3), int), ids), r"\(m, 3\) array with m > 0"),
+    ],
+)
+def test_bad_input_is_one_clear_value_error(woody, change, message):
+    with pytest.raises(ValueError, match=message):
+        Deformer(*change(*woody))
+
+
+def test_every_face_degenerate_is_a_value_error():
+    vertices = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    with pytest.raises(ValueError, match="zero area"):
+        Deformer(vertices, [[0, 1, 2]], [0, -1, -1])
+
+
+@pytest.mark.parametrize(
+    ("transforms", "message"),
+    [(np.eye(4), "Expected 2 handle transforms"), (np.full((2, 4, 4), np.nan), "NaN or infinite"), ("x", "numbers")],
+)
+def test_bad_transforms_are_a_value_error(woody, transforms, message):
+    deformer = Deformer(*woody)
+    with pytest.raises(ValueError, match=message):
+        deformer.deform(transforms)

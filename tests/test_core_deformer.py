@@ -1,0 +1,146 @@
+"""The core engine against libigl and the method's invariants, on the course and survey meshes."""
+
+import igl
+import numpy as np
+import pytest
+from helpers_data import COURSE, SURVEY_SCENARIOS
+
+from deform_addon.core import Deformer
+from deform_addon.core.handle_files import read_def, read_sel, survey_handles
+from deform_addon.core.mesh_io import read_mesh
+from deform_addon.core.solver import BACKENDS, SparseCholesky
+
+
+def survey(name):
+    """Return (V, F, handle ids, (2, 4, 4) transforms) of a survey scenario: anchor 0, handle 1 posed."""
+    mesh, sel, pose = SURVEY_SCENARIOS[name]
+    vertices, triangles = read_mesh(mesh)
+    ids = survey_handles(read_sel(sel, len(vertices)))
+    return vertices, triangles, ids, np.stack([np.eye(4), read_def(pose)])
+
+
+def rigid(angle=0.7, axis=(1.0, 2.0, 0.5), shift=(0.3, -1.0, 2.0)):
+    """Return a (4, 4) rotation about ``axis`` by ``angle`` followed by a translation."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    T[:3, 3] = shift
+    return T
+
+
+def apply(T, points):
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+@pytest.fixture(scope="module")
+def bar():
+    vertices, triangles, ids, transforms = survey("bar")
+    return vertices, triangles, ids, transforms, Deformer(vertices, triangles, ids)
+
+
+def test_smooth_surfaces_equal_igl_harmonic(bar):
+    vertices, triangles, ids, transforms, deformer = bar
+    c = np.flatnonzero(ids >= 0)
+    scale = np.linalg.norm(np.ptp(vertices, axis=0))
+    np.testing.assert_allclose(
+        deformer.smooth_rest, igl.harmonic(vertices, triangles, c, vertices[c], 2), atol=1e-9 * scale
+    )
+    targets = vertices[c].copy()
+    moving = ids[c] == 1
+    targets[moving] = apply(transforms[1], vertices[c][moving])
+    expected = igl.harmonic(vertices, triangles, c, targets, 2)
+    deformer.deform(transforms)
+    np.testing.assert_allclose(deformer.smooth_deformed, expected, atol=1e-9 * scale)
+
+
+def test_no_motion_gives_the_rest_mesh_exactly(bar):
+    vertices, _triangles, ids, _transforms, deformer = bar
+    np.testing.assert_array_equal(deformer.deform(np.stack([np.eye(4)] * 2)), vertices)
+
+
+def test_detail_round_trip_without_motion_shortcut(bar):
+    """Decoding the details on B itself (a motion that is the identity up to rounding) gives S back."""
+    vertices, _triangles, _ids, _transforms, deformer = bar
+    nearly = np.stack([np.eye(4)] * 2)
+    nearly[:, 0, 3] = 1e-300
+    np.testing.assert_allclose(deformer.deform(nearly), vertices, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["bar", "cylinder", "plane"])
+def test_one_rigid_motion_of_every_handle_moves_the_mesh_rigidly(name):
+    """Catches details that do not rotate with their frames (the pitfall of encoding and decoding in one frame)."""
+    vertices, triangles, ids, _transforms = survey(name)
+    T = rigid()
+    result = Deformer(vertices, triangles, ids).deform(np.stack([T, T]))
+    scale = np.linalg.norm(np.ptp(vertices, axis=0))
+    np.testing.assert_allclose(result, apply(T, vertices), atol=1e-8 * scale)
+
+
+@pytest.mark.parametrize("name", list(SURVEY_SCENARIOS))
+def test_survey_scenario_puts_handles_on_target_and_stays_finite(name):
+    vertices, triangles, ids, transforms = survey(name)
+    deformer = Deformer(vertices, triangles, ids)
+    result = deformer.deform(transforms)
+    assert np.isfinite(result).all()
+    np.testing.assert_array_equal(result[ids == 0], vertices[ids == 0])  # the anchor stays bit-identical
+    np.testing.assert_allclose(result[ids == 1], apply(transforms[1], vertices[ids == 1]), atol=1e-12)
+    free = ids < 0
+    assert np.linalg.norm(result[free] - vertices[free], axis=1).max() > 0.05 * np.ptp(vertices, axis=0).max()
+    assert deformer.warnings == []
+
+
+def test_basis_equals_a_direct_solve(bar):
+    vertices, triangles, ids, transforms, deformer = bar
+    free, c = np.flatnonzero(ids < 0), np.flatnonzero(ids >= 0)
+    A = igl.cotmatrix(vertices, triangles) @ _inverse_mass(vertices, triangles) @ igl.cotmatrix(vertices, triangles)
+    A = A.tocsr()
+    T = np.stack([rigid(0.2), rigid(-0.9, shift=(1, 1, 1))])
+    targets = vertices[c].copy()
+    for h in range(2):
+        targets[ids[c] == h] = apply(T[h], vertices[c][ids[c] == h])
+    direct = SparseCholesky(A[free][:, free]).solve(-(A[free][:, c] @ targets))
+    np.testing.assert_allclose(deformer.smooth_surface(T)[free], direct, atol=1e-9 * np.ptp(vertices))
+
+
+def _inverse_mass(vertices, triangles):
+    M = igl.massmatrix(vertices, triangles, igl.MASSMATRIX_TYPE_VORONOI)
+    return type(M)((1.0 / M.diagonal(), (np.arange(M.shape[0]), np.arange(M.shape[0]))), shape=M.shape)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_solver_backend_gives_the_same_factor(bar, backend):
+    vertices, triangles, ids, transforms, deformer = bar
+    A = igl.cotmatrix(vertices, triangles) @ _inverse_mass(vertices, triangles) @ igl.cotmatrix(vertices, triangles)
+    free = np.flatnonzero(ids < 0)
+    A_ff = A.tocsr()[free][:, free]
+    b = np.random.default_rng(1).normal(size=(len(free), 3))
+    x = SparseCholesky(A_ff, backend=backend).solve(b)
+    np.testing.assert_allclose(A_ff @ x, b, atol=1e-6 * np.abs(b).max())
+
+
+def test_single_precision_moves_stay_close_to_double(bar):
+    vertices, triangles, ids, transforms, deformer = bar
+    single = Deformer(vertices, triangles, ids, dtype=np.float32)
+    result = single.deform(transforms)
+    assert result.dtype == np.float32
+    np.testing.assert_allclose(result, deformer.deform(transforms), atol=1e-5 * np.ptp(vertices))
+
+
+def test_rebind_with_new_handles_matches_a_fresh_bind():
+    vertices, triangles = read_mesh(COURSE / "woody-lo.off")
+    first = np.where(vertices[:, 1] > np.percentile(vertices[:, 1], 90), 0, -1)
+    second = first.copy()
+    second[vertices[:, 1] < np.percentile(vertices[:, 1], 10)] = 1
+    deformer = Deformer(vertices, triangles, first)
+    deformer.rebind(second)
+    T = np.stack([np.eye(4), rigid(0.3)])
+    np.testing.assert_allclose(deformer.deform(T), Deformer(vertices, triangles, second).deform(T), atol=1e-12)
+    assert deformer.n_handles == 2
+
+
+def test_progress_reaches_one(bar):
+    vertices, triangles, ids, _transforms, _deformer = bar
+    seen = []
+    Deformer(vertices, triangles, ids, progress=seen.append)
+    assert seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen) and seen == sorted(seen)
