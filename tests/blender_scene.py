@@ -22,7 +22,8 @@ def mesh_object(name, vertices, faces):
 def activate(ob):
     """Make ob the only selected object and the active one."""
     for other in bpy.context.view_layer.objects:
-        other.select_set(False)
+        if other is not None:  # a just-removed object can linger as None until the next update
+            other.select_set(False)
     ob.select_set(True)
     bpy.context.view_layer.objects.active = ob
 

@@ -6,5 +6,16 @@
 """
 
 from .deformer import STAGES, Deformer
+from .handle_files import read_def, read_handles, read_sel, write_handles
+from .mesh_io import read_mesh, write_mesh
 
-__all__ = ["Deformer", "STAGES"]
+__all__ = [
+    "Deformer",
+    "STAGES",
+    "read_def",
+    "read_handles",
+    "read_mesh",
+    "read_sel",
+    "write_handles",
+    "write_mesh",
+]

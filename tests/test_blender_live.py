@@ -1,0 +1,134 @@
+"""Live editing: the modal's per-tick work, its cancel and confirm paths, and the live switch."""
+
+import bpy
+import numpy as np
+import pytest
+from blender_scene import add_handle, grid, mesh_object, positions
+
+
+@pytest.fixture
+def scene_with_handle(empty_scene):
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    return ob, empty, vertices
+
+
+def move(empty, dz):
+    empty.location.z += dz
+    bpy.context.view_layer.update()
+
+
+def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
+    ob, empty, vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)  # binds on start
+    assert ob.detail_deform.is_bound
+    assert session.tick() == "updated"  # the first tick shows the current pose
+    assert session.tick() == "idle"  # nothing moved
+    move(empty, 0.4)
+    assert session.tick() == "updated"
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.4, atol=1e-5)
+    session.cancel()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_confirm_keeps_the_result(scene_with_handle, glue):
+    ob, empty, vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)
+    move(empty, 0.4)
+    session.tick()
+    kept = positions(ob)
+    session.confirm()
+    np.testing.assert_array_equal(positions(ob), kept)
+    assert not np.allclose(kept, vertices)
+
+
+def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_handle, glue):
+    ob, empty, vertices = scene_with_handle
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.2)
+    bpy.ops.object.detail_deform_update()
+    before = positions(ob)
+    session = glue.live.LiveSession(ob)
+    move(empty, 0.5)
+    assert session.tick() == "updated"
+    session.cancel()
+    np.testing.assert_array_equal(positions(ob), before)
+
+
+def test_session_ends_cleanly_when_the_object_is_deleted(scene_with_handle, glue):
+    ob, _empty, _vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)
+    bpy.data.objects.remove(ob)
+    assert "is gone" in session.tick()
+    session.cancel()  # nothing to restore, no error
+
+
+def test_session_ends_on_edit_mode(scene_with_handle, glue):
+    ob, _empty, _vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)
+    bpy.ops.object.mode_set(mode="EDIT")
+    assert "Edit Mode" in session.tick()
+    session.cancel()  # refuses to write into an edited mesh, without error
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_session_ends_when_another_file_is_loaded(scene_with_handle, glue, tmp_path):
+    ob, _empty, _vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)
+    path = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert "is gone" in session.tick()
+
+
+def test_live_operator_runs_one_update_without_a_window(scene_with_handle):
+    ob, empty, vertices = scene_with_handle
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    assert bpy.ops.object.detail_deform_live("INVOKE_DEFAULT") == {"FINISHED"}
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.3, atol=1e-5)
+
+
+def test_session_never_writes_into_an_object_that_replaced_its_own(scene_with_handle, glue):
+    """What undo does to IDs (headless Blender has no undo stack): a new object under the same name."""
+    ob, _empty, vertices = scene_with_handle
+    session = glue.live.LiveSession(ob)
+    bpy.data.objects.remove(ob)
+    stranger = mesh_object("Grid", vertices, grid()[1])
+    assert stranger.name == "Grid"
+    assert "is gone" in session.tick()
+    session.cancel()
+    np.testing.assert_array_equal(positions(stranger), vertices.astype(np.float32))
+
+
+def test_live_switch_follows_empties_and_animation(scene_with_handle):
+    ob, empty, vertices = scene_with_handle
+    bpy.ops.object.detail_deform_bind()
+    tip = vertices[:, 0] > 0.7
+    ob.detail_deform.live = True
+    move(empty, 0.25)  # depsgraph_update_post
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
+
+    scene = bpy.context.scene
+    start = empty.location.z
+    empty.keyframe_insert("location", frame=1)
+    empty.location.z = start + 1.0
+    empty.keyframe_insert("location", frame=10)
+    scene.frame_set(10)  # frame_change_post
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 1.25, atol=1e-5)
+    scene.frame_set(1)
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
+
+    ob.detail_deform.live = False
+    move(empty, 0.5)
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
+
+
+def test_live_switch_on_an_unbound_object_binds_it(scene_with_handle):
+    ob, _empty, _vertices = scene_with_handle
+    ob.detail_deform.live = True
+    assert ob.detail_deform.is_bound and ob.detail_deform.live
