@@ -22,13 +22,15 @@ class Binding:
     """The in-memory state of one bound object: its deformer and what it last wrote.
 
     deformer: the core ``Deformer`` (float32 moves); fingerprint, signature: the topology and the
-    handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None.
+    handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None;
+    unreported_warnings: what the bind found that no operator has told the artist yet.
     """
 
-    def __init__(self, deformer, fingerprint, signature):
+    def __init__(self, deformer, fingerprint, signature, warnings):
         self.deformer = deformer
         self.fingerprint = fingerprint
         self.signature = signature
+        self.unreported_warnings = list(warnings)
         self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
         self.shown = None
 
@@ -56,9 +58,13 @@ def check_can_deform(ob):
         raise ValueError(f"{ob.name} has no handles: add one (vertex group and Empty) first.")
 
 
-def handle_signature(settings):
-    """Return a text naming the handles' vertex groups in order (a change of it means rebind)."""
-    return "\x1f".join(item.vertex_group for item in settings.handles)
+def handle_signature(ob):
+    """Return a text naming the handles' vertex groups in order, and which exist (a change means rebind)."""
+    groups = ob.vertex_groups
+    return "\x1f".join(
+        f"{item.vertex_group}{'' if groups.get(item.vertex_group) else ' (missing)'}"
+        for item in ob.detail_deform.handles
+    )
 
 
 def handle_ids(ob):
@@ -117,7 +123,8 @@ def handle_transforms(ob):
 def bind(ob, progress=None):
     """Bind ob: keep (or store) its rest shape S, factor the system, take the Empties' bind matrices.
 
-    progress: optional callable taking the fraction done. Returns ``(Binding, [warning sentences])``.
+    progress: optional callable taking the fraction done. Returns the new ``Binding``; its
+    ``unreported_warnings`` say what was odd (a handle with no vertex, parts kept at rest).
     Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose Empty is
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
     """
@@ -141,7 +148,10 @@ def bind(ob, progress=None):
         if empty is not None and item.bind_empty != empty:
             item.bind_matrix = empty.matrix_world.copy()
             item.bind_empty = empty
-    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(settings))
+    warnings = problems + deformer.warnings
+    if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
+        warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
+    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
     settings.vertex_count = len(mesh.vertices)
@@ -150,10 +160,7 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
-    warnings = problems + deformer.warnings
-    if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
-        warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
-    return binding, warnings
+    return binding
 
 
 def ensure_binding(ob):
@@ -174,8 +181,8 @@ def ensure_binding(ob):
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     binding = _bindings.get(_key(ob))
-    if binding is None or binding.fingerprint != fingerprint or binding.signature != handle_signature(settings):
-        binding, _warnings = bind(ob)
+    if binding is None or binding.fingerprint != fingerprint or binding.signature != handle_signature(ob):
+        binding = bind(ob)
     return binding
 
 
@@ -210,6 +217,15 @@ def _stage_positions(binding, stage, transforms):
     if stage == "RESULT":
         return deformer.deform(transforms, out=binding.buffer)
     return deformer.stage(CORE_STAGE[stage], transforms)
+
+
+def take_warnings(ob):
+    """Return the warnings of ob's last bind that were not reported yet, and mark them reported."""
+    binding = _bindings.get(_key(ob))
+    if binding is None:
+        return []
+    warnings, binding.unreported_warnings = binding.unreported_warnings, []
+    return warnings
 
 
 def show_stage_after_change(ob, context):

@@ -19,12 +19,19 @@ class _ObjectOperator:
         return ob is not None and ob.type == "MESH"
 
     def run(self, context, step, done_message=None):
-        """Call ``step(ob)``; report a ValueError as an error, return the operator's result set."""
+        """Call ``step(ob)``; report a ValueError as an error, return the operator's result set.
+
+        Warnings of a bind that the step ran on the way (a rebind after the handles changed) are
+        reported too.
+        """
+        ob = context.active_object
         try:
-            step(context.active_object)
+            step(ob)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
+        for warning in binding.take_warnings(ob):
+            self.report({"WARNING"}, warning)
         if done_message:
             self.report({"INFO"}, done_message)
         return {"FINISHED"}
@@ -40,20 +47,20 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
         window_manager = context.window_manager
         window_manager.progress_begin(0.0, 1.0)
         try:
-            ob = context.active_object
-            _binding, warnings = binding.bind(ob, progress=window_manager.progress_update)
-            binding.update(ob)
-        except ValueError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+            result = self.run(context, self._bind_and_show)
         finally:
             window_manager.progress_end()
-        for warning in warnings:
-            self.report({"WARNING"}, warning)
-        settings = ob.detail_deform
+        if result != {"FINISHED"}:
+            return result
+        settings = context.active_object.detail_deform
         counts = f"{settings.vertex_count} vertices and {settings.handle_count} handles"
         self.report({"INFO"}, f"Bound {counts} in {settings.bind_time:.2f} s.")
         return {"FINISHED"}
+
+    @staticmethod
+    def _bind_and_show(ob):
+        binding.bind(ob, progress=bpy.context.window_manager.progress_update)
+        binding.update(ob)
 
 
 class OBJECT_OT_detail_deform_update(_ObjectOperator, bpy.types.Operator):

@@ -110,3 +110,14 @@ def test_bad_transforms_are_a_value_error(woody, transforms, message):
     deformer = Deformer(*woody)
     with pytest.raises(ValueError, match=message):
         deformer.deform(transforms)
+
+
+def test_a_numerically_singular_system_is_regularised_with_a_warning():
+    import scipy.sparse as sp
+
+    from deform_addon.core.deformer import _factor_with_fallback
+
+    warnings = []
+    singular = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    x = _factor_with_fallback(singular, warnings).solve(np.array([1.0, 1.0]))
+    assert np.isfinite(x).all() and "regularised" in warnings[0]

@@ -9,6 +9,7 @@ gives B' (the same minimisation with the handle vertices at their targets) and t
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import frames
 from .basis import handle_basis, stacked_transforms
@@ -109,7 +110,7 @@ class Deformer:
         if len(free):
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
-            factor = SparseCholesky(restrict(self._energy, free_c, free_c))
+            factor = _factor_with_fallback(restrict(self._energy, free_c, free_c), warnings)
             self.timings["factor"] = time.perf_counter() - factor_started
             if progress:
                 progress(0.1)
@@ -241,6 +242,22 @@ class Deformer:
     def basis(self):
         """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
         return self._phi_t_move.T
+
+
+def _factor_with_fallback(matrix, warnings):
+    """Return the Cholesky factor of ``matrix``; if rounding makes it indefinite, of a regularised one.
+
+    Needle triangles just above the degenerate threshold can make ``A_ff`` numerically indefinite;
+    adding 1e-9 of its mean diagonal to the diagonal restores a factor, at a relative change of the
+    smooth surface far below what is visible. ``warnings`` gets a sentence when that happens.
+    """
+    try:
+        return SparseCholesky(matrix)
+    except ValueError:
+        shift = 1e-9 * float(matrix.diagonal().mean())
+        factor = SparseCholesky(matrix + shift * sp.identity(matrix.shape[0], format="csc"))
+        warnings.append("The smoothing system was regularised slightly: the mesh has near-degenerate triangles.")
+        return factor
 
 
 def _frozen_rows(positions_t):

@@ -5,8 +5,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 #: A face whose area is below this fraction of its longest edge squared counts as degenerate
-#: (its cotangents would exceed about 1e8, or be NaN for coincident or collinear corners).
-DEGENERATE_AREA_RATIO = 1e-8
+#: (its cotangents would exceed about 1e6, or be NaN for coincident or collinear corners).
+DEGENERATE_AREA_RATIO = 1e-6
 
 
 def degenerate_faces(vertices, triangles):

@@ -1,0 +1,256 @@
+"""Reliability in Blender: transformed and parented objects, faults while bound, messy meshes, files."""
+
+import bpy
+import numpy as np
+import pytest
+from blender_scene import activate, add_handle, evaluated_positions, grid, mesh_object, positions
+from helpers_data import COURSE, SURVEY_SCENARIOS
+from mathutils import Euler, Matrix, Vector
+
+from deform_addon.core import Deformer, read_def, read_mesh, read_sel
+from deform_addon.core.handle_files import survey_handles
+
+
+def two_handle_grid(name="Grid", side=21):
+    vertices, quads = grid(side)
+    ob = mesh_object(name, vertices, quads)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    return ob, empty, vertices
+
+
+def expected_result(ob, rest, ids, empties_and_bind):
+    """The core's S' in ob's own space, with each handle's motion by the Hook convention."""
+    world = np.array(ob.matrix_world)
+    transforms = [np.eye(4)]
+    for empty, bind_matrix in empties_and_bind:
+        transforms.append(np.linalg.inv(world) @ np.array(empty.matrix_world) @ np.linalg.inv(bind_matrix) @ world)
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    return Deformer(rest, triangles, ids).deform(np.stack(transforms))
+
+
+def grid_ids(vertices):
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 0] < -0.7], ids[vertices[:, 0] > 0.7] = 0, 1
+    return ids
+
+
+def test_rotated_scaled_parented_object_and_parented_empty(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    carrier = bpy.data.objects.new("Carrier", None)
+    bpy.context.scene.collection.objects.link(carrier)
+    ob.parent = carrier
+    carrier.matrix_world = Matrix.Translation((2, -1, 0.5)) @ Euler((0.3, -0.2, 0.9)).to_matrix().to_4x4()
+    ob.matrix_basis = Matrix.Diagonal((1.0, 2.5, 0.5, 1.0))  # uneven scale under a rotated parent
+    arm = bpy.data.objects.new("Arm", None)
+    bpy.context.scene.collection.objects.link(arm)
+    bpy.context.view_layer.update()
+    world_before = empty.matrix_world.copy()
+    empty.parent = arm
+    empty.matrix_parent_inverse = arm.matrix_world.inverted()
+    empty.matrix_world = world_before
+    bpy.context.view_layer.update()
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    bind_matrix = np.array(empty.matrix_world)
+
+    arm.matrix_world = Matrix.Translation((0.0, 0.5, 1.0)) @ Matrix.Rotation(0.5, 4, "X")  # the parent moves
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    rest = vertices.astype(np.float32).astype(np.float64)
+    expected = expected_result(ob, rest, grid_ids(vertices), [(empty, bind_matrix)])
+    np.testing.assert_allclose(positions(ob), expected, atol=1e-5)
+    tip = vertices[:, 0] > 0.7
+    # the tip follows the Empty in world space
+    world = np.array(ob.matrix_world)
+    world_tip = positions(ob)[tip] @ world[:3, :3].T + world[:3, 3]
+    motion = np.array(empty.matrix_world) @ np.linalg.inv(bind_matrix)
+    world_rest = rest[tip] @ world[:3, :3].T + world[:3, 3]
+    np.testing.assert_allclose(world_tip, world_rest @ motion[:3, :3].T + motion[:3, 3], atol=1e-4)
+
+
+def test_deleted_empty_is_a_fixed_anchor(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    bpy.data.objects.remove(empty)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # both handles at rest again
+
+
+def test_deleted_vertex_group_rebinds_without_it_and_says_so(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.vertex_groups.remove(ob.vertex_groups["tip"])
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # reports "does not exist" as a warning
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # only the fixed strip holds it
+
+
+def test_emptied_group_and_handle_without_group_are_reported(empty_scene, glue):
+    ob, _empty, _vertices = two_handle_grid()
+    ob.vertex_groups["tip"].remove(list(range(len(ob.data.vertices))))
+    ob.detail_deform.handles.add()  # no vertex group at all
+    binding = glue.binding.bind(ob)
+    warnings = " ".join(binding.unreported_warnings)
+    assert "has no vertex" in warnings and "has no vertex group" in warnings
+
+
+def test_no_usable_handle_refuses_and_leaves_the_object_as_it_was(empty_scene, glue):
+    ob, _empty, vertices = two_handle_grid()
+    for group in list(ob.vertex_groups):
+        ob.vertex_groups.remove(group)
+    with pytest.raises(RuntimeError, match="No handle"):
+        bpy.ops.object.detail_deform_bind()
+    assert not ob.detail_deform.is_bound
+    assert glue.mesh_data.REST_ATTRIBUTE not in ob.data.attributes
+    assert all(item.bind_empty is None for item in ob.detail_deform.handles)
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_topology_change_refuses_update_and_reset_still_restores(empty_scene):
+    import bmesh  # importable only once bpy is
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    edit = bmesh.new()
+    edit.from_mesh(ob.data)
+    edit.verts.ensure_lookup_table()
+    edit.verts.remove(edit.verts[len(edit.verts) // 2])
+    edit.to_mesh(ob.data)
+    edit.free()
+    with pytest.raises(RuntimeError, match="changed since it was bound"):
+        bpy.ops.object.detail_deform_update()
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    kept = np.delete(vertices, len(vertices) // 2, axis=0)
+    np.testing.assert_array_equal(positions(ob), kept.astype(np.float32))
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # the new mesh binds
+
+
+def test_edit_mode_refuses_bind_and_update(empty_scene):
+    ob, _empty, _vertices = two_handle_grid()
+    bpy.ops.object.mode_set(mode="EDIT")
+    with pytest.raises(RuntimeError, match="Leave Edit Mode"):
+        bpy.ops.object.detail_deform_bind()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.object.detail_deform_bind()
+    bpy.ops.object.mode_set(mode="EDIT")
+    with pytest.raises(RuntimeError, match="Leave Edit Mode"):
+        bpy.ops.object.detail_deform_update()
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_shape_keys_show_the_result_in_the_evaluated_mesh(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    ob.shape_key_add(name="Basis")
+    ob.shape_key_add(name="Smile").value = 0.0
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(evaluated_positions(ob)[tip, 2], vertices[tip, 2] + 0.5, atol=1e-5)
+    bpy.ops.object.detail_deform_reset()
+    np.testing.assert_allclose(evaluated_positions(ob), vertices, atol=1e-6)
+
+
+def test_messy_mesh_gives_finite_results_and_untouched_parts_at_rest(empty_scene):
+    vertices, quads = grid(11)
+    n = len(vertices)
+    island = vertices + [5.0, 0.0, 0.0]  # a second part with no handle
+    extra = np.array([[9.0, 9.0, 9.0], vertices[0], (vertices[1] + vertices[2]) / 2])  # loose, coincident, collinear
+    all_vertices = np.vstack([vertices, island, extra])
+    faces = [list(q) for q in quads] + [list(q + n) for q in quads]
+    faces += [[0, 2 * n + 1, 1], [1, 2 * n + 2, 2]]  # zero-area faces
+    faces += [list(range(n - 11, n))[::-1] + [n - 22]]  # an n-gon along the last row (non-planar fan)
+    ob = mesh_object("Messy", all_vertices, faces)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.5))
+    shared = np.flatnonzero(np.isclose(vertices[:, 0], 0.6))
+    ob.vertex_groups["fixed"].add(shared.tolist(), 0.3, "REPLACE")  # in two groups: "tip" (1.0) wins
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    result = positions(ob)
+    assert np.isfinite(result).all()
+    n_kept = len(ob.data.vertices) - 2 * n  # loose vertices Blender kept
+    np.testing.assert_array_equal(result[n : 2 * n], island.astype(np.float32))
+    np.testing.assert_array_equal(result[2 * n :][:n_kept][:1], extra[:1].astype(np.float32))
+    np.testing.assert_allclose(result[shared, 2], vertices[shared, 2] + 0.5, atol=1e-5)
+
+
+def test_two_objects_bound_at_once_follow_their_own_empties(empty_scene):
+    first, first_empty, vertices = two_handle_grid("First")
+    bpy.ops.object.detail_deform_bind()
+    second, second_empty, _ = two_handle_grid("Second")
+    bpy.ops.object.detail_deform_bind()
+    first_empty.location.z += 0.5
+    second_empty.location.z -= 0.25
+    bpy.context.view_layer.update()
+    tip = vertices[:, 0] > 0.7
+    for ob, dz in ((first, 0.5), (second, -0.25)):
+        activate(ob)
+        bpy.ops.object.detail_deform_update()
+        np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + dz, atol=1e-5)
+
+
+def test_save_and_reload_rebuilds_the_binding_from_the_file(empty_scene, tmp_path, glue):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    deformed = positions(ob)
+    path = str(tmp_path / "bound.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    assert ob.detail_deform.is_bound and ob.detail_deform.handles[1].empty.name == "tip empty"
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+    activate(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(positions(ob), deformed, atol=1e-6)
+    bpy.ops.object.detail_deform_reset()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+@pytest.mark.parametrize("name", ["bar", "cylinder"])
+def test_imported_survey_handles_reproduce_the_core_result(empty_scene, name):
+    mesh_path, sel_path, def_path = SURVEY_SCENARIOS[name]
+    vertices, triangles = read_mesh(mesh_path)
+    ob = mesh_object(name, vertices, triangles)
+    ob.rotation_euler = (0.4, 0.0, 1.0)  # the .def acts in the mesh's own space
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_import_handles(filepath=str(sel_path), def_filepath=str(def_path)) == {
+        "FINISHED"
+    }
+    assert [item.vertex_group for item in ob.detail_deform.handles] == ["fixed", "handle"]
+    assert ob.detail_deform.handles[0].empty is None
+    bpy.ops.object.detail_deform_bind()
+    ids = survey_handles(read_sel(sel_path, len(vertices)))
+    rest = vertices.astype(np.float32).astype(np.float64)
+    expected = Deformer(rest, triangles, ids).deform(np.stack([np.eye(4), read_def(def_path)]))
+    np.testing.assert_allclose(positions(ob), expected, atol=1e-4 * np.ptp(vertices))
+
+
+def test_import_of_a_bad_file_changes_nothing(empty_scene, tmp_path):
+    vertices, triangles = read_mesh(COURSE / "woody-lo.off")
+    ob = mesh_object("woody", vertices, triangles)
+    bad = tmp_path / "short.sel"
+    bad.write_text("# labels\n# 3 vertices\n0\n1\n2\n")
+    with pytest.raises(RuntimeError, match="short.sel"):
+        bpy.ops.object.detail_deform_import_handles(filepath=str(bad))
+    assert len(ob.detail_deform.handles) == 0 and len(ob.vertex_groups) == 0
+    assert [o.name for o in bpy.data.objects] == ["woody"]
+
+
+def test_vector_reexport_sanity():
+    assert Vector((1, 2, 3)).length > 0
