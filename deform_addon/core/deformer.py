@@ -16,7 +16,7 @@ from .basis import handle_basis, stacked_transforms
 from .bilaplacian import bilaplacian, restrict
 from .normals import VertexNormals
 from .solver import SparseCholesky
-from .topology import degenerate_faces, directed_edges, vertex_components
+from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_transforms
 
 #: The surfaces a deformer can give, in the order of the method.
@@ -58,7 +58,10 @@ class Deformer:
     def _prepare_mesh(self):
         """Build what depends on the mesh alone: ``A`` over the solvable vertices, one-ring edges."""
         n = len(self._rest)
-        degenerate = degenerate_faces(self._rest, self.triangles)
+        double_areas, edges_sq = face_shape(self._rest, self.triangles)
+        degenerate = degenerate_faces(double_areas, edges_sq)
+        #: A projected edge shorter than a millionth of the mean edge gives no direction (squared).
+        self._lost_tangent_sq = (1e-6 * np.sqrt(edges_sq).mean()) ** 2
         good_faces = self.triangles[~degenerate]
         if len(good_faces) == 0:
             raise ValueError("Every triangle of the mesh has zero area, so there is no surface to deform.")
@@ -71,9 +74,6 @@ class Deformer:
         self._energy = bilaplacian(self._rest[self._solvable], compact[good_faces])
         self._part = vertex_components(n, good_faces)
         self._edge_i, self._edge_j = directed_edges(n, self.triangles)
-        edges = self._rest[self._edge_j] - self._rest[self._edge_i]
-        #: A projected edge shorter than a millionth of the mean edge gives no direction (squared).
-        self._lost_tangent_sq = (1e-6 * np.sqrt((edges**2).sum(axis=1)).mean()) ** 2
         if degenerate.any():
             self._mesh_warnings.append(
                 f"{int(degenerate.sum())} zero-area or needle triangles are left out of the smoothing system."

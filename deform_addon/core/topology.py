@@ -9,15 +9,24 @@ from scipy.sparse.csgraph import connected_components
 DEGENERATE_AREA_RATIO = 1e-6
 
 
-def degenerate_faces(vertices, triangles):
+def face_shape(vertices, triangles):
+    """Return ``(double areas (m,), squared edge lengths (3, m))`` of the triangles.
+
+    vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int. Computed by axis over contiguous memory.
+    """
+    a, b, c = (np.take(vertices.T, triangles[:, k], axis=1) for k in range(3))
+    ab, ac, bc = b - a, c - a, c - b
+    normal = np.stack([ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2], ab[0] * ac[1] - ab[1] * ac[0]])
+    edges_sq = np.stack([(ab * ab).sum(axis=0), (bc * bc).sum(axis=0), (ac * ac).sum(axis=0)])
+    return np.sqrt((normal * normal).sum(axis=0)), edges_sq
+
+
+def degenerate_faces(double_areas, edges_sq):
     """Return an ``(m,)`` bool mask of zero-area and needle faces (see ``DEGENERATE_AREA_RATIO``).
 
-    vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int.
+    double_areas, edges_sq: as returned by ``face_shape``.
     """
-    a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    longest_sq = np.maximum.reduce([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)])
-    return ~(double_area > 2.0 * DEGENERATE_AREA_RATIO * longest_sq)
+    return ~(double_areas > 2.0 * DEGENERATE_AREA_RATIO * edges_sq.max(axis=0))
 
 
 def vertex_components(n_vertices, triangles):
