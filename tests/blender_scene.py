@@ -8,10 +8,20 @@ from mathutils import Vector
 def mesh_object(name, vertices, faces):
     """Return a new mesh object, linked to the scene, made active and selected.
 
-    vertices: ``(n, 3)`` float; faces: a list of vertex index sequences (triangles, quads, n-gons).
+    vertices: ``(n, 3)`` float; faces: an ``(m, 3)`` int array of triangles (filled in bulk, fast for
+    large meshes) or a list of vertex index sequences (triangles, quads, n-gons).
     """
     mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(np.asarray(vertices, dtype=float).tolist(), [], [list(map(int, f)) for f in faces])
+    if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] == 3:
+        mesh.vertices.add(len(vertices))
+        mesh.vertices.foreach_set("co", np.asarray(vertices, dtype=np.float32).ravel())
+        mesh.loops.add(faces.size)
+        mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
+        mesh.polygons.add(len(faces))
+        mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+        mesh.update(calc_edges=True)
+    else:
+        mesh.from_pydata(np.asarray(vertices, dtype=float).tolist(), [], [list(map(int, f)) for f in faces])
     mesh.validate()
     ob = bpy.data.objects.new(name, mesh)
     bpy.context.scene.collection.objects.link(ob)

@@ -254,3 +254,26 @@ def test_import_of_a_bad_file_changes_nothing(empty_scene, tmp_path):
 
 def test_vector_reexport_sanity():
     assert Vector((1, 2, 3)).length > 0
+
+
+def test_large_mesh_with_fifty_handles_binds_with_progress_and_deforms(empty_scene, glue):
+    """640k vertices, 50 handles: bind within memory, report progress, and deform to a finite mesh."""
+    import resource
+
+    from benchmarks.meshes import bumpy_grid, strip_handles
+
+    vertices, triangles = bumpy_grid(640_000)
+    ob = mesh_object("Large", vertices, triangles)
+    ids = strip_handles(vertices, 50)
+    empties = [add_handle(ob, f"h{h}", np.flatnonzero(ids == h), with_empty=h > 0) for h in range(50)]
+    seen = []
+    glue.binding.bind(ob, progress=seen.append)
+    assert seen[-1] == 1.0 and len(seen) >= 5
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss < 8 * 2**20  # KiB: under 8 GB
+    for empty in empties[1:]:
+        empty.location.z += 2.0
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    result = positions(ob)
+    assert np.isfinite(result).all()
+    np.testing.assert_allclose(result[ids == 7, 2], vertices[ids == 7, 2] + 2.0, atol=1e-4)
