@@ -1,8 +1,9 @@
 # Detail Deform: every target sets up .venv itself (Python 3.11, pinned requirements.txt).
 PYTHON ?= python3.11
 VENV   ?= .venv
+REQUIREMENTS ?= requirements.txt
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed-$(shell cksum < requirements.txt | cut -d' ' -f1)
+STAMP  := $(VENV)/.installed-$(shell cksum < $(REQUIREMENTS) | cut -d' ' -f1)
 
 .PHONY: help venv lint test demo bench package test-blender-4.2 clean
 
@@ -12,17 +13,18 @@ help:
 	@echo "make bench     side-by-side benchmark against Laplacian Deform; table and plot into out/bench/"
 	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
+	@echo "make sample-blends     regenerate sample_blends/ (written by Blender 4.2's bpy, the oldest supported)"
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt
+$(STAMP): $(REQUIREMENTS)
 	@command -v $(PYTHON) >/dev/null 2>&1 || { \
 	  echo "make: Detail Deform needs Python 3.11 (the bpy module is built for exactly 3.11)." >&2; \
 	  echo "make: install it, or point PYTHON= at a python3.11 (make test PYTHON=/path/to/python3.11)." >&2; exit 2; }
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
 	  echo "make: $(PYTHON) is Python $$($(PYTHON) -c 'import platform; print(platform.python_version())'), but bpy needs exactly 3.11; set PYTHON=/path/to/python3.11." >&2; exit 2; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check -r $(REQUIREMENTS)
 	@rm -f $(VENV)/.installed-*; touch $@
 
 lint: $(STAMP)
@@ -32,16 +34,24 @@ test: lint
 	$(PY) -m pytest
 
 demo: $(STAMP)
-	$(PY) -m benchmarks.demo --out out/demo
+	$(PY) -m scripts.demo --out out/demo
 
 bench: $(STAMP)
 	$(PY) -m benchmarks.bench_vs_laplacian --out out/bench
 
 package: $(STAMP)
-	$(PY) -m benchmarks.package --dist dist
+	$(PY) -m scripts.package --dist dist
 
 test-blender-4.2:
-	$(MAKE) test VENV=.venv-4.2 REQUIREMENTS_FILE=requirements-blender-4.2.txt
+	$(MAKE) test VENV=.venv-4.2 REQUIREMENTS=requirements-blender-4.2.txt
 
 clean:
 	rm -rf out dist wheels .pytest_cache
+
+# The committed sample blends are written by Blender 4.2's bpy, the oldest supported (4.2 cannot open 5.0 files).
+.PHONY: sample-blends sample-blends-here
+sample-blends:
+	$(MAKE) sample-blends-here VENV=.venv-4.2 REQUIREMENTS=requirements-blender-4.2.txt
+
+sample-blends-here: $(STAMP)
+	$(PY) -m scripts.make_sample_blends --out sample_blends

@@ -1,0 +1,472 @@
+"""Generate the sample .blend files in ``sample_blends/`` from the course meshes (``make sample-blends``).
+
+Run as ``python -m scripts.make_sample_blends [--out sample_blends] [--only NAME ...] [--no-operator]``.
+
+Each file holds one mesh object named after its mesh, its handles (vertex groups listed in
+``Object.detail_deform.handles``, each with an Empty or none for a fixed anchor), the Empties keyed
+from rest at frame 1 to a pose at frame 48, a Workbench camera view, and the scene's frame range 1-48.
+The files are saved at frame 1, not bound: open one, press Bind, then scrub to frame 48 and Update.
+
+- ``bar``, ``cactus``, ``cylinder``, ``bumpy_plane``: the deformation survey's scenarios (Botsch and
+  Sorkine 2008). The ``.sel`` labels become the vertex groups ``fixed`` (label 0, an anchor without
+  Empty) and ``handle`` (label 2, one Empty), imported with ``detail_deform_import_handles``, which also
+  poses the Empty to the ``.def`` matrix; the pose is keyed at frame 48 and the rest at frame 1.
+- ``woody-hi``: five handles (head, both hands, both feet), each the vertices within a radius of the
+  extreme vertex along a direction: head +Y, hands -X and +X, feet -Y on either side of the middle.
+  The mesh is flat (z = 0); the object is turned upright (90 degrees about X). Pose: in-plane
+  rotations about pivots (neck, shoulders, hip) that tilt the head 15 degrees, raise one arm 30,
+  lower the other 20 and kick one foot out 25; the other foot's Empty stays put. (Raising the arm
+  further folds triangles over at the armpit: 18 at 55 degrees, 1 here.)
+- ``hand``: the wrist and forearm, fixed (no Empty), are the vertices within 25 units of the cut end
+  (the -X extreme; the hand is 58 long); the four finger tips are the vertices within 8 units of each
+  finger's +X extreme, where the fingers are the four connected parts of the vertices within 12 units
+  of the mesh's +X extreme (the thumb is shorter and stays free). The object is turned palm down
+  (90 degrees about X). Pose: each finger tip rotates towards the palm about the knuckle line,
+  35 degrees (index) to 65 (little finger).
+
+The handle motion in the mesh's own space is ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @
+ob.matrix_world`` (``E_bind`` is the handle's ``bind_matrix``, the Empty's rest matrix).
+"""
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+COURSE = REPO / "data" / "course"
+SURVEY = REPO / "data" / "survey"
+OUT = REPO / "sample_blends"
+
+REST_FRAME, POSE_FRAME = 1, 48
+#: Scenario -> survey file stem (``.sel``, ``.def``) for the four survey blends.
+SURVEY_SCENARIOS = {"bar": "bar", "cactus": "cactus", "cylinder": "cylinder", "bumpy_plane": "plane"}
+#: Every scenario, in the order the demo shows them.
+SCENARIOS = (*SURVEY_SCENARIOS, "woody-hi", "hand")
+#: From the object towards the camera, per scenario (world space); the rest use ``render.THREE_QUARTER``.
+VIEWS = {"woody-hi": (0.0, -1.0, 0.0), "hand": (0.6, -1.2, 1.1), "bumpy_plane": (0.4, -1.3, 1.0)}
+
+EXTENSION_ID = "detail_deform"
+REPO_MODULE = "detail_deform_dev"
+_extension_dir = None
+
+
+# ------------------------------------------------------------------------------------------ Blender
+def enable_extension(module=REPO_MODULE):
+    """Enable this working tree as the extension ``bl_ext.<module>.detail_deform`` (once per process).
+
+    A temporary folder holds a link ``detail_deform -> <repo>``; it becomes a user extension repository.
+    Returns the add-on's module name. ``read_homefile(use_empty=True)`` keeps it enabled.
+    """
+    global _extension_dir
+    import bpy  # noqa: I001 (bpy first: it puts addon_utils on the path)
+    import addon_utils
+
+    name = f"bl_ext.{module}.{EXTENSION_ID}"
+    if name in bpy.context.preferences.addons:
+        return name
+    if _extension_dir is None:
+        _extension_dir = tempfile.mkdtemp(prefix="detail_deform_ext_")
+        (Path(_extension_dir) / EXTENSION_ID).symlink_to(REPO, target_is_directory=True)
+    repos = bpy.context.preferences.extensions.repos
+    if not any(repo.module == module for repo in repos):
+        repos.new(name=module, module=module, custom_directory=_extension_dir, source="USER")
+    addon_utils.enable(name, default_set=True)
+    if name not in bpy.context.preferences.addons or not hasattr(bpy.types.Object, "detail_deform"):
+        raise RuntimeError(f"Could not enable the extension {name} from {REPO}.")
+    return name
+
+
+def new_mesh_object(name, vertices, triangles, rotation=(0.0, 0.0, 0.0)):
+    """Return a new mesh object ``name`` (linked to the scene) from ``(n, 3)`` vertices, ``(m, 3)`` triangles.
+
+    rotation: the object's Euler rotation (radians). Faces are shaded smooth, with edges sharper than
+    40 degrees marked sharp (the bar's and cylinder's rims).
+    """
+    import bpy
+
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(vertices))
+    mesh.loops.add(3 * len(triangles))
+    mesh.polygons.add(len(triangles))
+    mesh.vertices.foreach_set("co", np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+    mesh.loops.foreach_set("vertex_index", np.ascontiguousarray(triangles, dtype=np.int32).ravel())
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(triangles), 3, dtype=np.int32))
+    mesh.update(calc_edges=True)
+    mesh.shade_smooth()
+    mesh.set_sharp_from_angle(angle=math.radians(40.0))
+    ob = bpy.data.objects.new(name, mesh)
+    ob.rotation_euler = rotation
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return ob
+
+
+def make_active(ob):
+    """Make ob the only selected object and the active one."""
+    import bpy
+
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+
+
+def add_group(ob, name, indices):
+    """Add the vertex group ``name`` holding ``indices`` with weight 1; return it."""
+    group = ob.vertex_groups.new(name=name)
+    group.add(np.asarray(indices, dtype=np.int64).tolist(), 1.0, "REPLACE")
+    return group
+
+
+def new_empty(ob, name, local_points):
+    """Return a new sphere Empty at the centroid of ``(k, 3)`` points (ob's space), sized to them."""
+    import bpy
+    from mathutils import Matrix, Vector
+
+    centroid = np.asarray(local_points, dtype=np.float64).mean(axis=0)
+    empty = bpy.data.objects.new(name, None)
+    empty.empty_display_type = "SPHERE"
+    radius = float(np.linalg.norm(local_points - centroid, axis=1).max())
+    empty.empty_display_size = max(radius * max(ob.matrix_world.to_scale()), 1e-3 * max(ob.dimensions))
+    empty.matrix_world = ob.matrix_world @ Matrix.Translation(Vector(centroid.tolist()))
+    (ob.users_collection or (bpy.context.scene.collection,))[0].objects.link(empty)
+    return empty
+
+
+def add_handle(ob, group_name, indices, with_empty=True):
+    """Add a handle: vertex group ``group_name`` and (unless ``with_empty`` is False) an Empty at its centroid.
+
+    The Empty's current matrix becomes the handle's bind matrix. Returns the handle item.
+    """
+    positions = np.empty(3 * len(ob.data.vertices), dtype=np.float32)
+    ob.data.vertices.foreach_get("co", positions)
+    add_group(ob, group_name, indices)
+    item = ob.detail_deform.handles.add()
+    item.vertex_group = group_name
+    if with_empty:
+        empty = new_empty(ob, f"{ob.name} {group_name}", positions.reshape(-1, 3)[indices])
+        item.empty = empty
+        item.bind_matrix = empty.matrix_world.copy()
+        item.bind_empty = empty
+    return item
+
+
+def world_motion(ob, motion):
+    """Return the world-space motion ``ob.matrix_world @ motion @ ob.matrix_world^-1`` of a mesh-space one."""
+    from mathutils import Matrix
+
+    return ob.matrix_world @ Matrix(np.asarray(motion, dtype=np.float64).tolist()) @ ob.matrix_world.inverted()
+
+
+def key_rest_and_pose(empty, rest_matrix, pose_matrix):
+    """Key the Empty's location, quaternion rotation and scale at rest (frame 1) and posed (frame 48).
+
+    The quaternion keys take the shorter way round. The Empty is left at rest.
+    """
+    empty.rotation_mode = "QUATERNION"
+    empty.matrix_world = pose_matrix
+    pose = (empty.location.copy(), empty.rotation_quaternion.copy(), empty.scale.copy())
+    empty.matrix_world = rest_matrix
+    rest_rotation = empty.rotation_quaternion.copy()
+    for path in ("location", "rotation_quaternion", "scale"):
+        empty.keyframe_insert(path, frame=REST_FRAME)
+    empty.location, empty.scale = pose[0], pose[2]
+    empty.rotation_quaternion = pose[1] if rest_rotation.dot(pose[1]) >= 0 else -pose[1]
+    for path in ("location", "rotation_quaternion", "scale"):
+        empty.keyframe_insert(path, frame=POSE_FRAME)
+    empty.matrix_world = rest_matrix
+
+
+def finish_scene(ob, direction):
+    """Frame range 1-48 at frame 1, a Workbench camera on ob from ``direction``, 3D views framing it."""
+    import bpy
+
+    from scripts import render
+
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = REST_FRAME, POSE_FRAME
+    scene.frame_set(REST_FRAME)
+    render.setup_scene(scene)
+    points = render.world_points(ob)
+    camera = render.frame_camera(scene, points, direction)
+    size = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    centre = render.box_corners(points).mean(axis=0)
+    for screen in bpy.data.screens:
+        for area in screen.areas:
+            if area.type != "VIEW_3D":
+                continue
+            space = area.spaces.active
+            space.clip_start, space.clip_end = size * 1e-3, size * 50.0
+            view = space.region_3d
+            view.view_location = centre.tolist()
+            view.view_rotation = camera.matrix_world.to_quaternion()
+            view.view_distance = (camera.matrix_world.translation - view.view_location).length
+    make_active(ob)
+
+
+def save_blend(path, copy=False):
+    """Save the open file compressed to ``path`` (folders created, replaced); return its size in bytes.
+
+    copy: save a copy and keep the open file's own path (the demo's deformed copies).
+    """
+    import bpy
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bpy.data.orphans_purge(do_recursive=True)
+    path.unlink(missing_ok=True)  # no .blend1 backup of the old file
+    bpy.ops.wm.save_as_mainfile(filepath=str(path.resolve()), compress=True, copy=copy)
+    return path.stat().st_size
+
+
+# ----------------------------------------------------------------------------------------- regions
+def extreme_within(vertices, direction, radius, among=None):
+    """Vertex indices within ``radius`` of the extreme vertex along ``direction`` (both restricted to ``among``).
+
+    among: optional ``(n,)`` bool mask of the candidate vertices. Returns sorted ``(k,)`` int64 indices.
+    """
+    candidates = np.arange(len(vertices)) if among is None else np.flatnonzero(among)
+    tip = candidates[np.argmax(vertices[candidates] @ np.asarray(direction, dtype=np.float64))]
+    near = np.linalg.norm(vertices[candidates] - vertices[tip], axis=1) <= radius
+    return np.sort(candidates[near])
+
+
+def slab(vertices, direction, depth, among=None):
+    """Vertex indices whose coordinate along unit ``direction`` is within ``depth`` of the largest (among a mask)."""
+    candidates = np.arange(len(vertices)) if among is None else np.flatnonzero(among)
+    height = vertices[candidates] @ np.asarray(direction, dtype=np.float64)
+    return np.sort(candidates[height >= height.max() - depth])
+
+
+def parts(n_vertices, triangles, mask):
+    """The connected parts of the vertices in ``mask`` (through triangles wholly inside it), largest first."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    inside = triangles[mask[triangles].all(axis=1)]
+    edges = np.vstack([inside[:, [0, 1]], inside[:, [1, 2]], inside[:, [2, 0]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
+    _count, label = connected_components(graph, directed=False)
+    members = [np.flatnonzero(mask & (label == part)) for part in np.unique(label[mask])]
+    return sorted(members, key=len, reverse=True)
+
+
+def rotation_about(pivot, axis, degrees):
+    """The ``(4, 4)`` rotation by ``degrees`` about the line through ``pivot`` along unit ``axis``."""
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    angle = math.radians(degrees)
+    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    rotation = np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * cross @ cross
+    matrix = np.eye(4)
+    matrix[:3, :3] = rotation
+    matrix[:3, 3] = np.asarray(pivot, dtype=np.float64) - rotation @ pivot
+    return matrix
+
+
+def woody_handles(vertices):
+    """Woody's five handles and poses: ``[(group name, indices, (4, 4) mesh-space motion)]``.
+
+    The mesh is a flat figure in the XY plane, head at +Y. Regions are balls around extreme vertices;
+    motions are rotations in that plane (about Z) about pivots placed from the bounding box.
+    """
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    width, height = (high - low)[:2]
+    middle = (low[0] + high[0]) / 2
+    radius = 0.09 * height
+    head = extreme_within(vertices, (0, 1, 0), 1.2 * radius)
+    hand_r = extreme_within(vertices, (1, 0, 0), radius)
+    hand_l = extreme_within(vertices, (-1, 0, 0), radius)
+    foot_r = extreme_within(vertices, (0, -1, 0), radius, vertices[:, 0] > middle)
+    foot_l = extreme_within(vertices, (0, -1, 0), radius, vertices[:, 0] < middle)
+    z_axis = (0.0, 0.0, 1.0)
+    shoulder_y = (vertices[hand_r, 1].mean() + vertices[hand_l, 1].mean()) / 2
+    neck = (middle, vertices[head, 1].min() - 0.05 * height, 0.0)
+    shoulder_r = (middle + 0.12 * width, shoulder_y, 0.0)
+    shoulder_l = (middle - 0.12 * width, shoulder_y, 0.0)
+    hip_r = (middle + 0.05 * width, low[1] + 0.45 * height, 0.0)
+    return [
+        ("head", head, rotation_about(neck, z_axis, 15.0)),
+        ("hand.R", hand_r, rotation_about(shoulder_r, z_axis, 30.0)),
+        ("hand.L", hand_l, rotation_about(shoulder_l, z_axis, 20.0)),
+        ("foot.R", foot_r, rotation_about(hip_r, z_axis, 25.0)),
+        ("foot.L", foot_l, np.eye(4)),
+    ]
+
+
+#: The hand's anchor: the vertices within this distance (mesh units) of the cut end of the forearm.
+#: A thin wrist ring (2.5) leaves the smooth surface B a thin web between wrist and finger tips, whose
+#: frames turn wildly under a small move (edges stretch 40 times at half the pose); 25 keeps B hand-like.
+WRIST_DEPTH = 25.0
+#: The finger tip handles: the vertices within this distance of each finger's extreme along +X.
+TIP_DEPTH = 8.0
+
+
+def hand_handles(vertices, triangles):
+    """The hand's wrist anchor and four finger tips: ``[(group name, indices, motion or None)]``.
+
+    The fingers point along +X, the palm faces -Y, the thumb is at +Z; None marks the fixed wrist.
+    """
+    high_x = vertices[:, 0].max()
+    wrist = slab(vertices, (-1, 0, 0), WRIST_DEPTH)
+    fingers = parts(len(vertices), triangles, vertices[:, 0] > high_x - 12.0)[:4]
+    if len(fingers) != 4:
+        raise RuntimeError(f"Expected four fingers in the hand mesh, found {len(fingers)}.")
+    fingers.sort(key=lambda part: -vertices[part, 2].mean())  # index (next to the thumb) first
+    knuckle_x = high_x - 24.0
+    handles = [("wrist", wrist, None)]
+    for name, part, degrees in zip(("index", "middle", "ring", "little"), fingers, (-35, -45, -55, -65), strict=True):
+        tip = slab(vertices, (1, 0, 0), TIP_DEPTH, np.isin(np.arange(len(vertices)), part))
+        centre = vertices[tip].mean(axis=0)
+        pivot = (knuckle_x, centre[1], centre[2])
+        handles.append((f"tip.{name}", tip, rotation_about(pivot, (0, 0, 1), degrees)))
+    return handles
+
+
+# --------------------------------------------------------------------------------------- scenarios
+def build_survey(scenario, use_operator=True):
+    """Build the open file for a survey scenario; return the mesh object."""
+    import bpy
+
+    from deform_addon.core.mesh_io import read_mesh
+
+    stem = SURVEY_SCENARIOS[scenario]
+    sel, pose_file = SURVEY / f"{stem}.sel", SURVEY / f"{stem}.def"
+    vertices, triangles = read_mesh(COURSE / f"{scenario}.off")
+    ob = new_mesh_object(scenario, vertices, triangles)
+    make_active(ob)
+    imported = False
+    if use_operator and hasattr(bpy.types, "OBJECT_OT_detail_deform_import_handles"):
+        try:
+            result = bpy.ops.object.detail_deform_import_handles(filepath=str(sel), def_filepath=str(pose_file))
+            imported = result == {"FINISHED"}
+        except RuntimeError as error:
+            print(f"make_sample_blends: the import operator failed ({error}); doing its steps directly.")
+        if imported:
+            _check_survey_import(ob)
+    if not imported:
+        if use_operator:
+            print("make_sample_blends: no working import operator; creating the handles directly.")
+        _import_survey_directly(ob, sel, pose_file)
+    for item in ob.detail_deform.handles:
+        if item.empty is not None:
+            key_rest_and_pose(item.empty, item.bind_matrix.copy(), item.empty.matrix_world.copy())
+    return ob
+
+
+def _check_survey_import(ob):
+    handles = ob.detail_deform.handles
+    groups = [item.vertex_group for item in handles]
+    if sorted(groups) != ["fixed", "handle"] or sum(item.empty is not None for item in handles) != 1:
+        raise RuntimeError(f"The import operator made unexpected handles on {ob.name}: {groups}.")
+
+
+def _import_survey_directly(ob, sel, pose_file):
+    """What the import operator does: groups 'fixed' (anchor) and 'handle' (Empty, posed by the .def)."""
+    from deform_addon.core.handle_files import read_def, read_sel
+
+    labels = read_sel(sel, len(ob.data.vertices))
+    add_handle(ob, "fixed", np.flatnonzero(labels == 0), with_empty=False)
+    item = add_handle(ob, "handle", np.flatnonzero(labels == 2))
+    item.empty.matrix_world = world_motion(ob, read_def(pose_file)) @ item.bind_matrix
+
+
+def build_posed(scenario, vertices, triangles, handles):
+    """Build the open file for ``[(group, indices, motion or None)]`` handles; return the mesh object."""
+    ob = new_mesh_object(scenario, vertices, triangles, rotation=(math.radians(90.0), 0.0, 0.0))
+    for group_name, indices, motion in handles:
+        item = add_handle(ob, group_name, indices, with_empty=motion is not None)
+        if motion is not None:
+            rest = item.bind_matrix.copy()
+            key_rest_and_pose(item.empty, rest, world_motion(ob, motion) @ rest)
+    return ob
+
+
+def build(scenario, use_operator=True):
+    """Reset the file and build ``scenario`` in it; return the mesh object."""
+    import bpy
+
+    from deform_addon.core.mesh_io import read_mesh
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    if scenario in SURVEY_SCENARIOS:
+        ob = build_survey(scenario, use_operator)
+    elif scenario == "woody-hi":
+        vertices, triangles = read_mesh(COURSE / "woody-hi.off")
+        ob = build_posed(scenario, vertices, triangles, woody_handles(vertices))
+    elif scenario == "hand":
+        vertices, triangles = read_mesh(COURSE / "hand.off")
+        ob = build_posed(scenario, vertices, triangles, hand_handles(vertices, triangles))
+    else:
+        raise ValueError(f"Unknown scenario {scenario!r}; the scenarios are {', '.join(SCENARIOS)}.")
+    from scripts import render
+
+    finish_scene(ob, VIEWS.get(scenario, render.THREE_QUARTER))
+    return ob
+
+
+def oldest_blender():
+    """The ``(major, minor)`` of ``blender_version_min`` in the extension's manifest."""
+    import tomllib
+
+    manifest = tomllib.loads((REPO / "blender_manifest.toml").read_text(encoding="utf-8"))
+    return tuple(int(part) for part in manifest["blender_version_min"].split(".")[:2])
+
+
+def make_all(out=OUT, only=None, use_operator=True):
+    """Write ``<out>/<scenario>.blend`` for each scenario (or those in ``only``); return the paths.
+
+    A .blend opens only in the Blender that wrote it and newer ones (5.0 files do not open in 4.2 at
+    all), so the committed files are written with the bpy of the oldest supported Blender; a newer
+    bpy writes them all the same, with a warning.
+    """
+    import bpy
+
+    oldest = oldest_blender()
+    if tuple(bpy.app.version[:2]) > oldest and Path(out).resolve() == OUT:
+        print(
+            f"make_sample_blends: warning: bpy {bpy.app.version_string} writes files that Blender "
+            f"{oldest[0]}.{oldest[1]} cannot open; write the committed sample blends with bpy {oldest[0]}.{oldest[1]}."
+        )
+    enable_extension()
+    paths = []
+    for scenario in only or SCENARIOS:
+        started = time.perf_counter()
+        ob = build(scenario, use_operator)
+        path = Path(out) / f"{scenario}.blend"
+        size = save_blend(path)
+        handles = ob.detail_deform.handles
+        print(
+            f"{path}: {len(ob.data.vertices)} vertices, {len(handles)} handles "
+            f"({sum(item.empty is not None for item in handles)} with Empties), "
+            f"{size / 1e6:.2f} MB, {time.perf_counter() - started:.1f} s"
+        )
+        paths.append(path)
+    return paths
+
+
+def private_user_resources():
+    """Keep Blender's user configuration in a temporary folder (call before bpy is first imported)."""
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="detail_deform_user_"))
+
+
+def main(argv=None):
+    private_user_resources()
+    parser = argparse.ArgumentParser(prog="python -m scripts.make_sample_blends", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default=str(OUT), help="folder for the .blend files (default: sample_blends/)")
+    parser.add_argument("--only", nargs="+", choices=SCENARIOS, help="build only these scenarios")
+    parser.add_argument(
+        "--no-operator", action="store_true", help="create the survey handles directly, not with the import operator"
+    )
+    args = parser.parse_args(argv)
+    make_all(args.out, args.only, use_operator=not args.no_operator)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
