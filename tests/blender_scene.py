@@ -84,3 +84,13 @@ def grid(side=21, size=2.0, bumps=True):
     index = np.arange(side * side).reshape(side, side)
     quads = np.stack([index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]], axis=-1).reshape(-1, 4)
     return vertices, quads
+
+
+def two_handle_grid(name="Grid", side=21):
+    """Return ``(ob, empty, vertices)``: a bumpy quad grid with a fixed strip at x < -0.7 (no Empty)
+    and a strip at x > 0.7 moved by ``empty``; ``vertices`` are the rest positions, ``(n, 3)``."""
+    vertices, quads = grid(side)
+    ob = mesh_object(name, vertices, quads)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    return ob, empty, vertices

@@ -3,16 +3,12 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import add_handle, grid, mesh_object, positions
+from blender_scene import grid, mesh_object, positions, two_handle_grid
 
 
 @pytest.fixture
 def scene_with_handle(empty_scene):
-    vertices, quads = grid()
-    ob = mesh_object("Grid", vertices, quads)
-    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
-    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
-    return ob, empty, vertices
+    return two_handle_grid()
 
 
 def move(empty, dz):

@@ -3,20 +3,12 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, add_handle, evaluated_positions, grid, mesh_object, positions
+from blender_scene import activate, add_handle, evaluated_positions, grid, mesh_object, positions, two_handle_grid
 from helpers_data import COURSE, SURVEY_SCENARIOS
 from mathutils import Euler, Matrix, Vector
 
 from deform_addon.core import Deformer, read_def, read_mesh, read_sel
 from deform_addon.core.handle_files import survey_handles
-
-
-def two_handle_grid(name="Grid", side=21):
-    vertices, quads = grid(side)
-    ob = mesh_object(name, vertices, quads)
-    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
-    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
-    return ob, empty, vertices
 
 
 def expected_result(ob, rest, ids, empties_and_bind):

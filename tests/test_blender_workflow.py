@@ -3,7 +3,7 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import add_handle, evaluated_positions, grid, mesh_object, positions
+from blender_scene import evaluated_positions, grid, mesh_object, positions, two_handle_grid
 from mathutils import Matrix
 
 from deform_addon.core import Deformer
@@ -12,11 +12,7 @@ from deform_addon.core import Deformer
 @pytest.fixture
 def bent_grid(empty_scene):
     """A bumpy quad grid with a fixed strip (no Empty) at x < -0.7 and a moving strip at x > 0.7."""
-    vertices, quads = grid()
-    ob = mesh_object("Grid", vertices, quads)
-    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
-    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
-    return ob, empty, vertices
+    return two_handle_grid()
 
 
 def core_result(ob, vertices, handle_ids, transforms):
