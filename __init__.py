@@ -1,5 +1,17 @@
-"""Blender loads the extension from here; everything lives in ``deform_addon``."""
+"""Blender loads the extension from here; everything lives in ``deform_addon``.
 
-from .deform_addon import register, unregister
+The forwarders import lazily so that importing this file outside Blender (pytest imports a package's
+``__init__.py`` under whatever name the checkout folder has) never needs a parent package.
+"""
 
-__all__ = ["register", "unregister"]
+
+def register():
+    from .deform_addon import register as register_addon
+
+    register_addon()
+
+
+def unregister():
+    from .deform_addon import unregister as unregister_addon
+
+    unregister_addon()

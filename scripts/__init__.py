@@ -1,0 +1,1 @@
+"""Developer scripts (packaging); not part of the extension zip."""
