@@ -114,8 +114,9 @@ def handle_transforms(ob):
         if item.bind_empty != empty:
             item.bind_matrix = empty.matrix_world.copy()
             item.bind_empty = empty
-        bind_inverse = np.linalg.inv(np.array(item.bind_matrix, dtype=np.float64))
-        transforms[h] = world_inverse @ np.array(empty.matrix_world, dtype=np.float64) @ bind_inverse @ world
+        current, bound = np.array(empty.matrix_world, dtype=np.float64), np.array(item.bind_matrix, dtype=np.float64)
+        if not np.array_equal(current, bound):  # an unmoved Empty stays the exact identity
+            transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ world
     return transforms
 
 

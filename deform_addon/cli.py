@@ -112,6 +112,9 @@ def main(argv=None):
         message = " ".join(str(error).split())
         print(f"error: {message}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("error: not enough memory to bind this mesh with these handles.", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -68,7 +68,6 @@ class DATA_PT_detail_deform(_DetailDeformPanel, bpy.types.Panel):
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
     bl_context = "data"
-    bl_options = {"DEFAULT_CLOSED"}
 
 
 class VIEW3D_PT_detail_deform(_DetailDeformPanel, bpy.types.Panel):

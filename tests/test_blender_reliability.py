@@ -269,3 +269,23 @@ def test_large_mesh_with_fifty_handles_binds_with_progress_and_deforms(empty_sce
     result = positions(ob)
     assert np.isfinite(result).all()
     np.testing.assert_allclose(result[ids == 7, 2], vertices[ids == 7, 2] + 2.0, atol=1e-4)
+
+
+def test_imported_json_handles_make_one_group_and_posed_empty_each(empty_scene, tmp_path):
+    from deform_addon.core import write_handles
+
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 0] < -0.7], ids[vertices[:, 0] > 0.7] = 0, 1
+    lift = np.eye(4)
+    lift[2, 3] = 0.5
+    path = tmp_path / "handles.json"
+    write_handles(path, ids, np.stack([np.eye(4), lift]), names=["base", "tip"])
+    assert bpy.ops.object.detail_deform_import_handles(filepath=str(path)) == {"FINISHED"}
+    assert [item.vertex_group for item in ob.detail_deform.handles] == ["base", "tip"]
+    assert all(item.empty is not None for item in ob.detail_deform.handles)
+    bpy.ops.object.detail_deform_bind()
+    result = positions(ob)
+    np.testing.assert_allclose(result[ids == 1, 2], vertices[ids == 1, 2] + 0.5, atol=1e-5)
+    np.testing.assert_array_equal(result[ids == 0], vertices[ids == 0].astype(np.float32))
