@@ -14,7 +14,7 @@ COLUMNS_PER_SOLVE = 32
 
 
 def handle_basis(factor, coupling, rest_constrained, handle_of_constrained, n_handles, progress=None):
-    """Return Phi, ``(n_f, 4H)`` float64, with columns ``4h..4h+3`` the basis of handle h.
+    """Return Phi transposed, ``(4H, n_f)`` float64: rows ``4h..4h+3`` are the basis of handle h.
 
     factor: a ``SparseCholesky`` of ``A_ff``; coupling: ``A_fc``, ``(n_f, n_c)`` sparse;
     rest_constrained: ``(n_c, 3)`` rest positions X_c; handle_of_constrained: ``(n_c,)`` int in [0, H).
@@ -26,13 +26,13 @@ def handle_basis(factor, coupling, rest_constrained, handle_of_constrained, n_ha
     lift = sp.csc_matrix(
         (homogeneous.ravel(), (np.repeat(np.arange(n_c), 4), columns.ravel())), shape=(n_c, 4 * n_handles)
     )
-    phi = np.empty((coupling.shape[0], 4 * n_handles))
+    phi_t = np.empty((4 * n_handles, coupling.shape[0]))
     for start in range(0, 4 * n_handles, COLUMNS_PER_SOLVE):
         stop = min(start + COLUMNS_PER_SOLVE, 4 * n_handles)
-        phi[:, start:stop] = factor.solve(-(coupling @ lift[:, start:stop]).toarray())
+        phi_t[start:stop] = factor.solve(-(coupling @ lift[:, start:stop]).toarray()).T
         if progress is not None:
             progress(stop / (4 * n_handles))
-    return phi
+    return phi_t
 
 
 def stacked_transforms(transforms):

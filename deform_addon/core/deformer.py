@@ -115,7 +115,7 @@ class Deformer:
             if progress:
                 progress(0.1)
             basis_started = time.perf_counter()
-            phi = handle_basis(
+            phi_t = handle_basis(
                 factor,
                 restrict(self._energy, free_c, constrained_c),
                 self._rest[constrained],
@@ -125,7 +125,7 @@ class Deformer:
             )
             self.timings["basis"] = time.perf_counter() - basis_started
         else:
-            phi = np.zeros((0, 4 * n_handles))
+            phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
 
         order = np.argsort(ids[is_handle], kind="stable")
@@ -134,19 +134,21 @@ class Deformer:
         self._handle_rest_t = np.vstack([self._rest_t[:, handle_vertices], np.ones((1, len(handle_vertices)))])
         self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
         self._free = free
-        self._phi_t = np.ascontiguousarray(phi.T)
         self.handle_ids = ids
         self.n_handles = n_handles
         self.warnings = warnings
-        self._encode_details()
+        self._encode_details(phi_t)
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
 
-    def _encode_details(self):
-        """Compute B and store the details ``S - B`` of the free vertices in frames of B (in float64)."""
+    def _encode_details(self, phi_t):
+        """Compute B and store the details ``S - B`` of the free vertices in frames of B (in float64).
+
+        phi_t: the basis transposed, ``(4H, n_f)`` float64; kept in the move precision only.
+        """
         identity = np.broadcast_to(np.eye(4), (self.n_handles, 4, 4))
-        smooth_t, smooth_free = self._smooth_by_axis(identity, self._phi_t, self._rest_t)
+        smooth_t, smooth_free = self._smooth_by_axis(identity, phi_t, self._rest_t)
         normals = VertexNormals(self.triangles, self._free, len(self._rest))
         n = normals(smooth_t)
         self._neighbour = frames.longest_projected_neighbour(smooth_t, n, self._edge_i, self._edge_j, self._free)
@@ -156,7 +158,7 @@ class Deformer:
         self._smooth_rest_t = smooth_t
         self._smooth_deformed_t, self._smooth_deformed = smooth_t, self.smooth_rest
         self._details_move = details.astype(self.dtype)
-        self._phi_t_move = self._phi_t.astype(self.dtype, copy=False)
+        self._phi_t_move = phi_t.astype(self.dtype, copy=False)
         self._normals = VertexNormals(self.triangles, self._free, len(self._rest), self.dtype)
 
     # ---------------------------------------------------------------- deforming
