@@ -9,6 +9,7 @@ their bind matrices.
 
 import time
 
+import bpy
 import numpy as np
 
 from . import mesh_data
@@ -21,7 +22,8 @@ CORE_STAGE = {"RESULT": "result", "REST": "rest", "SMOOTH": "smooth", "SMOOTH_DE
 class Binding:
     """The in-memory state of one bound object: its deformer and what it last wrote.
 
-    deformer: the core ``Deformer`` (float32 moves); fingerprint, signature: the topology and the
+    deformer: the core ``Deformer`` (double-precision moves: in single precision, thin parts of B lose
+    their frames to rounding); fingerprint, signature: the topology and the
     handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None;
     unreported_warnings: what the bind found that no operator has told the artist yet.
     """
@@ -41,6 +43,19 @@ _bindings = {}
 def forget_all():
     """Drop every in-memory binding (a new file was loaded); they are rebuilt when next needed."""
     _bindings.clear()
+
+
+def cached_count():
+    """Return how many objects have a factorised deformer in memory."""
+    return len(_bindings)
+
+
+def forget_deleted(objects):
+    """Drop the in-memory bindings of objects no longer in ``objects`` (``bpy.data.objects``)."""
+    if _bindings:
+        alive = {ob.session_uid for ob in objects}
+        for key in [key for key in _bindings if key not in alive]:
+            del _bindings[key]
 
 
 def _key(ob):
@@ -140,7 +155,7 @@ def bind(ob, progress=None):
     ids, problems = handle_ids(ob)
     if ids.max() < 0:
         raise ValueError(f"No handle of {ob.name} has any vertex: assign vertices to the handles' vertex groups.")
-    deformer = Deformer(rest, triangles, ids, progress, dtype=np.float32, n_handles=len(settings.handles))
+    deformer = Deformer(rest, triangles, ids, progress, n_handles=len(settings.handles))
 
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
@@ -153,6 +168,7 @@ def bind(ob, progress=None):
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
     binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings)
+    forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
     settings.vertex_count = len(mesh.vertices)

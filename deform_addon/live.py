@@ -155,6 +155,8 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
 
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
+    if depsgraph.id_type_updated("OBJECT"):
+        binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
     if any(update.is_updated_transform for update in depsgraph.updates):
         binding.follow_live_objects(scene)
 

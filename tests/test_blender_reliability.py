@@ -289,3 +289,12 @@ def test_imported_json_handles_make_one_group_and_posed_empty_each(empty_scene, 
     result = positions(ob)
     np.testing.assert_allclose(result[ids == 1, 2], vertices[ids == 1, 2] + 0.5, atol=1e-5)
     np.testing.assert_array_equal(result[ids == 0], vertices[ids == 0].astype(np.float32))
+
+
+def test_deleting_a_bound_object_frees_its_factorisation(empty_scene, glue):
+    ob, _empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    assert glue.binding.cached_count() == 1
+    bpy.data.objects.remove(ob)
+    bpy.context.view_layer.update()
+    assert glue.binding.cached_count() == 0

@@ -11,10 +11,9 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from . import frames
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import bilaplacian, restrict
-from .normals import VertexNormals
+from .details import Details
 from .solver import SparseCholesky
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_transforms
@@ -31,8 +30,9 @@ class Deformer:
     progress: optional callable taking the fraction of the bind done, in [0, 1];
     n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex);
     dtype: the float type of a move, ``np.float64`` (default) or ``np.float32``. The bind always runs
-    in double precision; single precision halves the memory of the basis and speeds a move up, at a
-    relative error of about 1e-6, finer than the float32 coordinates Blender stores.
+    in double precision; single precision halves the memory of the basis and makes a move up to 20%
+    faster, at a relative error of 1e-7 to 1e-4 on well-shaped meshes, but where B has collapsed
+    into thin parts (edges near float32 resolution, as on the survey's cactus) its frames are lost.
 
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
@@ -148,18 +148,21 @@ class Deformer:
         phi_t: the basis transposed, ``(4H, n_f)`` float64; kept in the move precision only.
         """
         identity = np.broadcast_to(np.eye(4), (self.n_handles, 4, 4))
-        smooth_t, smooth_free = self._smooth_by_axis(identity, phi_t, self._rest_t)
-        normals = VertexNormals(self.triangles, self._free, len(self._rest))
-        n = normals(smooth_t)
-        self._neighbour = frames.longest_projected_neighbour(smooth_t, n, self._edge_i, self._edge_j, self._free)
-        x, y = frames.tangent_frames(smooth_free, smooth_t[:, self._neighbour], n, self._lost_tangent_sq)
-        details = frames.encode(self._rest_t[:, self._free] - smooth_free, x, y, n)
+        smooth_t, _smooth_free = self._smooth_by_axis(identity, phi_t, self._rest_t)
+        self._details = Details(
+            self.triangles,
+            self._free,
+            smooth_t,
+            self._rest_t,
+            self._edge_i,
+            self._edge_j,
+            self._lost_tangent_sq,
+            self.dtype,
+        )
         self.smooth_rest = _frozen_rows(smooth_t)
         self._smooth_rest_t = smooth_t
         self._smooth_deformed_t, self._smooth_deformed = smooth_t, self.smooth_rest
-        self._details_move = details.astype(self.dtype)
         self._phi_t_move = phi_t.astype(self.dtype, copy=False)
-        self._normals = VertexNormals(self.triangles, self._free, len(self._rest), self.dtype)
 
     # ---------------------------------------------------------------- deforming
     def _smooth_by_axis(self, transforms, phi_t, rest_t):
@@ -196,14 +199,9 @@ class Deformer:
             self._smooth_deformed_t, self._smooth_deformed = self._smooth_rest_t, self.smooth_rest
             return _copy_into(self._rest, out, self.dtype)
         smooth_t, smooth_free = self._smooth_by_axis(T, self._phi_t_move, self._rest_t_move)
-        n = self._normals(smooth_t)
-        x, y = frames.tangent_frames(smooth_free, np.take(smooth_t, self._neighbour, axis=1), n, self._lost_tangent_sq)
-        offsets = frames.decode(self._details_move, x, y, n)
-        offsets += smooth_free
-        self._smooth_deformed_t, self._smooth_deformed = smooth_t, None
         result_t = smooth_t.copy()
-        for axis in range(3):
-            result_t[axis, self._free] = offsets[axis]
+        self._details.decode_into(result_t, smooth_t, smooth_free)
+        self._smooth_deformed_t, self._smooth_deformed = smooth_t, None
         return _copy_into(result_t.T, out, self.dtype)
 
     @property
