@@ -22,7 +22,8 @@ _pool = []
 def _threads():
     """Return the process-wide pool of decode threads, started on first use."""
     if not _pool:
-        _pool.append(ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="detail_deform"))
+        helpers = max(1, (os.cpu_count() or 1) - 1)  # the calling thread decodes a block itself
+        _pool.append(ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="detail_deform"))
     return _pool[0]
 
 
@@ -79,6 +80,8 @@ class Details:
         if len(self.blocks) == 1:
             self.blocks[0].decode_into(result_t, smooth_t, smooth_free)
             return
-        work = [_threads().submit(block.decode_into, result_t, smooth_t, smooth_free) for block in self.blocks]
+        first, *others = self.blocks
+        work = [_threads().submit(block.decode_into, result_t, smooth_t, smooth_free) for block in others]
+        first.decode_into(result_t, smooth_t, smooth_free)  # the calling thread takes a block too
         for job in work:
             job.result()
