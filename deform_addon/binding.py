@@ -210,15 +210,13 @@ def update(ob, only_if_changed=False):
     only_if_changed: skip the write when neither the stage nor any transform changed since the last
     one (the live paths). Raises ``ValueError`` without touching the mesh when it cannot update.
     """
-    binding = ensure_binding(ob)
     started = time.perf_counter()
     settings = ob.detail_deform
+    if only_if_changed and _shows_already(ob):
+        return False
+    binding = ensure_binding(ob)
     transforms = handle_transforms(ob)
     stage = settings.stage
-    if only_if_changed and binding.shown is not None:
-        shown_stage, shown_transforms = binding.shown
-        if shown_stage == stage and np.array_equal(shown_transforms, transforms):
-            return False
     positions = _stage_positions(binding, stage, transforms)
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
@@ -226,6 +224,19 @@ def update(ob, only_if_changed=False):
     binding.shown = (stage, transforms)
     settings.update_time = time.perf_counter() - started
     return True
+
+
+def _shows_already(ob):
+    """Return True if ob's mesh shows its stage for the Empties as they are (nothing to write).
+
+    The live paths ask this on every depsgraph update, before the topology check, so an update that
+    moved no handle (a selection, a viewport change) costs a few matrix products and nothing more.
+    """
+    binding = _bindings.get(_key(ob))
+    if binding is None or binding.shown is None or ob.mode == "EDIT" or not ob.detail_deform.is_bound:
+        return False
+    shown_stage, shown_transforms = binding.shown
+    return shown_stage == ob.detail_deform.stage and np.array_equal(shown_transforms, handle_transforms(ob))
 
 
 def _stage_positions(binding, stage, transforms):

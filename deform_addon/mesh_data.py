@@ -60,7 +60,7 @@ def topology_fingerprint(mesh):
         corner_vert.data.foreach_get("value", corners)
     else:  # pragma: no cover - Blender versions that do not expose the attribute
         mesh.loops.foreach_get("vertex_index", corners)
-    return f"{len(mesh.vertices)}:{len(mesh.polygons)}:{len(corners)}:{zlib.crc32(corners.tobytes()):08x}"
+    return f"{len(mesh.vertices)}:{len(mesh.polygons)}:{len(corners)}:{zlib.crc32(corners):08x}"
 
 
 def read_rest(mesh):
