@@ -279,6 +279,12 @@ def reset(ob):
     forget_shown(ob)
 
 
+def forget_everything_shown():
+    """Note that no mesh may show its last update any more (after undo or redo restored the data)."""
+    for binding in _bindings.values():
+        binding.shown = None
+
+
 def forget_shown(ob):
     """Note that the mesh no longer shows the last update, so the live paths write the next one."""
     binding = _bindings.get(_key(ob))

@@ -172,10 +172,17 @@ def _on_load_pre(*_args):
     binding.forget_all()
 
 
+@persistent
+def _on_undo_or_redo(*_args):
+    binding.forget_everything_shown()  # the restored meshes show older data: write the next update
+
+
 HANDLERS = (
     (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
     (bpy.app.handlers.frame_change_post, _on_frame_change),
     (bpy.app.handlers.load_pre, _on_load_pre),
+    (bpy.app.handlers.undo_post, _on_undo_or_redo),
+    (bpy.app.handlers.redo_post, _on_undo_or_redo),
 )
 
 CLASSES = (OBJECT_OT_detail_deform_live,)
