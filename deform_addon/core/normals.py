@@ -38,13 +38,22 @@ class VertexNormals:
         a, b, c = (np.take(positions_t, corner, axis=1) for corner in self._corners)
         b -= a
         c -= a
-        face_normals = cross(b, c)
-        return normalized(np.asarray(self._incidence_t @ face_normals.T).T)
+        face_normals = cross(b, c, out=a)
+        return normalized(np.stack([self._incidence_t @ component for component in face_normals]))
 
 
-def cross(u, v):
-    """Return the ``(3, k)`` cross products of two ``(3, k)`` arrays of vectors."""
-    return np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+def cross(u, v, out=None):
+    """Return the ``(3, k)`` cross products of two ``(3, k)`` arrays of vectors (into ``out`` if given).
+
+    ``out`` must not share memory with u or v.
+    """
+    out = np.empty_like(u) if out is None else out
+    scratch = np.empty_like(u[0])
+    for axis, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(u[i], v[j], out=out[axis])
+        np.multiply(u[j], v[i], out=scratch)
+        out[axis] -= scratch
+    return out
 
 
 def dot(u, v):
