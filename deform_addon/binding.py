@@ -341,6 +341,6 @@ def follow_live_objects(scene):
             continue
         try:
             update(ob, only_if_changed=True)
-        except ValueError as error:
+        except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
             print(f"Detail Deform: live update of {ob.name} stopped: {error}")
             settings.live = False

@@ -118,7 +118,10 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
 
     def modal(self, context, event):
         if event.type == "TIMER":
-            status = self._session.tick()
+            try:
+                status = self._session.tick()
+            except Exception as error:  # never leave a modal running after an unexpected fault
+                status = f"an unexpected {type(error).__name__}: {error}"
             if status == "updated":
                 self._set_header(context, self._session.header())
             elif status != "idle":
