@@ -141,6 +141,21 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class OBJECT_OT_detail_deform_add_handle_row(_ObjectOperator, bpy.types.Operator):
+    """Add a handle row for an existing vertex group (the active one) and an Empty of your choice"""
+
+    bl_idname = "object.detail_deform_add_handle_row"
+    bl_label = "Add Handle Row"
+
+    def execute(self, context):
+        ob = context.active_object
+        item = ob.detail_deform.handles.add()
+        group = ob.vertex_groups.active
+        item.vertex_group = group.name if group is not None else ""
+        ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
+        return {"FINISHED"}
+
+
 class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator):
     """Remove the active handle from the list (its vertex group and Empty stay)"""
 
@@ -203,6 +218,7 @@ CLASSES = (
     OBJECT_OT_detail_deform_apply,
     OBJECT_OT_detail_deform_unbind,
     OBJECT_OT_detail_deform_add_handle,
+    OBJECT_OT_detail_deform_add_handle_row,
     OBJECT_OT_detail_deform_remove_handle,
     OBJECT_OT_detail_deform_import_handles,
 )

@@ -20,7 +20,10 @@ def draw_detail_deform(layout, ob):
     row = layout.row()
     row.template_list("DETAILDEFORM_UL_handles", "", settings, "handles", settings, "active_handle_index", rows=3)
     column = row.column(align=True)
-    column.operator("object.detail_deform_add_handle", icon="ADD", text="")
+    if ob.mode == "EDIT":
+        column.operator("object.detail_deform_add_handle", icon="ADD", text="")
+    else:
+        column.operator("object.detail_deform_add_handle_row", icon="ADD", text="")
     column.operator("object.detail_deform_remove_handle", icon="REMOVE", text="")
     column.separator()
     column.operator("object.detail_deform_import_handles", icon="IMPORT", text="")

@@ -141,3 +141,13 @@ def test_add_handle_without_selection_reports(empty_scene):
     with pytest.raises(RuntimeError, match="Select the vertices"):
         bpy.ops.object.detail_deform_add_handle()
     assert len(ob.detail_deform.handles) == 0
+
+
+def test_add_handle_row_takes_the_active_vertex_group(empty_scene):
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    ob.vertex_groups.new(name="first")
+    ob.vertex_groups.new(name="second")
+    assert bpy.ops.object.detail_deform_add_handle_row() == {"FINISHED"}
+    item = ob.detail_deform.handles[0]
+    assert item.vertex_group == "second" and item.empty is None
