@@ -212,10 +212,10 @@ def update(ob, only_if_changed=False):
     """
     started = time.perf_counter()
     settings = ob.detail_deform
-    if only_if_changed and _shows_already(ob):
+    transforms = handle_transforms(ob) if settings.is_bound else None
+    if only_if_changed and _shows(ob, transforms):
         return False
     binding = ensure_binding(ob)
-    transforms = handle_transforms(ob)
     stage = settings.stage
     positions = _stage_positions(binding, stage, transforms)
     if not np.isfinite(positions).all():
@@ -226,17 +226,17 @@ def update(ob, only_if_changed=False):
     return True
 
 
-def _shows_already(ob):
-    """Return True if ob's mesh shows its stage for the Empties as they are (nothing to write).
+def _shows(ob, transforms):
+    """Return True if ob's mesh already shows its stage for ``(H, 4, 4)`` transforms (nothing to write).
 
     The live paths ask this on every depsgraph update, before the topology check, so an update that
     moved no handle (a selection, a viewport change) costs a few matrix products and nothing more.
     """
     binding = _bindings.get(_key(ob))
-    if binding is None or binding.shown is None or ob.mode == "EDIT" or not ob.detail_deform.is_bound:
+    if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
         return False
     shown_stage, shown_transforms = binding.shown
-    return shown_stage == ob.detail_deform.stage and np.array_equal(shown_transforms, handle_transforms(ob))
+    return shown_stage == ob.detail_deform.stage and np.array_equal(shown_transforms, transforms)
 
 
 def _stage_positions(binding, stage, transforms):

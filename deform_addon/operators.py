@@ -37,6 +37,16 @@ class _ObjectOperator:
         return {"FINISHED"}
 
 
+class _StepOperator(_ObjectOperator):
+    """An operator that is one function of ``binding`` on the active object: ``step(ob)``."""
+
+    step = None
+    done_message = None
+
+    def execute(self, context):
+        return self.run(context, type(self).step, self.done_message)
+
+
 class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
     """Store the rest shape, take the Empties' bind matrices and factor the deformation (rebinds if bound)"""
 
@@ -63,44 +73,37 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
         binding.update(ob)
 
 
-class OBJECT_OT_detail_deform_update(_ObjectOperator, bpy.types.Operator):
+class OBJECT_OT_detail_deform_update(_StepOperator, bpy.types.Operator):
     """Deform the mesh from the Empties' current transforms (writes the chosen stage)"""
 
     bl_idname = "object.detail_deform_update"
     bl_label = "Update"
-
-    def execute(self, context):
-        return self.run(context, binding.update)
+    step = staticmethod(binding.update)
 
 
-class OBJECT_OT_detail_deform_reset(_ObjectOperator, bpy.types.Operator):
+class OBJECT_OT_detail_deform_reset(_StepOperator, bpy.types.Operator):
     """Write the stored rest shape back into the mesh exactly"""
 
     bl_idname = "object.detail_deform_reset"
     bl_label = "Reset"
-
-    def execute(self, context):
-        return self.run(context, binding.reset)
+    step = staticmethod(binding.reset)
 
 
-class OBJECT_OT_detail_deform_apply(_ObjectOperator, bpy.types.Operator):
+class OBJECT_OT_detail_deform_apply(_StepOperator, bpy.types.Operator):
     """Keep the current shape as the new rest shape and drop the binding"""
 
     bl_idname = "object.detail_deform_apply"
     bl_label = "Apply"
+    step = staticmethod(binding.apply)
+    done_message = "The deformed shape is now the rest shape."
 
-    def execute(self, context):
-        return self.run(context, binding.apply, "The deformed shape is now the rest shape.")
 
-
-class OBJECT_OT_detail_deform_unbind(_ObjectOperator, bpy.types.Operator):
+class OBJECT_OT_detail_deform_unbind(_StepOperator, bpy.types.Operator):
     """Restore the rest shape and drop the binding (handles, groups and Empties stay)"""
 
     bl_idname = "object.detail_deform_unbind"
     bl_label = "Unbind"
-
-    def execute(self, context):
-        return self.run(context, binding.unbind)
+    step = staticmethod(binding.unbind)
 
 
 class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
