@@ -43,13 +43,13 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .bench_core import median_move_ms
 from .meshes import bumpy_grid, lift_transforms, strip_handles
+from .scenes import SURVEY, Case, course_mesh, survey_case
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
@@ -62,7 +62,6 @@ QUICK_SIZES = ["2500", "10000"]
 PLANE_SIZE = 40000
 #: Above this many vertices Laplacian Deform runs in a child process with a timeout, iterations 1 only.
 LAPLACIAN_INLINE_MAX = 300_000
-SURVEY = {"bar": "bar", "cactus": "cactus", "cylinder": "cylinder", "plane": "bumpy_plane"}
 
 OURS = "Detail Deform"
 CORE = "Detail Deform core (no Blender)"
@@ -99,57 +98,7 @@ def load_blender():
 
 
 # ------------------------------------------------------------------------------------------ cases
-@dataclass
-class Case:
-    """A mesh with handles: vertices (n, 3), triangles (m, 3), handle ids (n,) (-1 free, 0 fixed) and
-    the full pose (H, 4, 4) in the mesh's space; moves interpolate from identity towards it."""
-
-    mesh: str
-    vertices: np.ndarray
-    triangles: np.ndarray
-    handle_ids: np.ndarray
-    pose: np.ndarray
-
-    @property
-    def n_vertices(self):
-        return len(self.vertices)
-
-    @property
-    def n_handles(self):
-        return len(self.pose)
-
-    def transforms(self, fraction):
-        """Return the (H, 4, 4) handle motions a fraction of the way from identity to the pose."""
-        identity = np.eye(4)
-        return identity + fraction * (self.pose - identity)
-
-    def targets(self, transforms, handle):
-        """Return where the vertices of ``handle`` must go under ``transforms``, (k, 3)."""
-        points = self.vertices[self.handle_ids == handle]
-        return points @ transforms[handle, :3, :3].T + transforms[handle, :3, 3]
-
-
-_mesh_cache = {}
-
-
-def course_mesh(name):
-    from deform_addon.core import read_mesh
-
-    if name not in _mesh_cache:
-        _mesh_cache[name] = read_mesh(DATA / "course" / f"{name}.off")
-    return _mesh_cache[name]
-
-
-def survey_case(scenario):
-    """The deformation survey's scenario: its course mesh, .sel handles and .def pose (2 handles)."""
-    from deform_addon.core import read_def, read_sel
-    from deform_addon.core.handle_files import survey_handles, survey_transforms
-
-    mesh = SURVEY[scenario]
-    vertices, triangles = course_mesh(mesh)
-    ids = survey_handles(read_sel(DATA / "survey" / f"{scenario}.sel", len(vertices)))
-    pose = survey_transforms(ids, read_def(DATA / "survey" / f"{scenario}.def"))
-    return Case(f"{mesh} (course, survey handles)", vertices, triangles, ids, pose)
+_subdivided = {}
 
 
 def ball_handles(vertices, n_handles):
@@ -176,10 +125,10 @@ def hand_case(n_handles):
     import igl
 
     key = "hand x2"
-    if key not in _mesh_cache:
+    if key not in _subdivided:
         vertices, triangles = course_mesh("hand")
-        _mesh_cache[key] = igl.upsample(vertices, triangles, 2)
-    vertices, triangles = _mesh_cache[key]
+        _subdivided[key] = igl.upsample(vertices, triangles, 2)
+    vertices, triangles = _subdivided[key]
     ids = ball_handles(vertices, n_handles)
     extent = float(np.ptp(vertices, axis=0).max())
     centre = vertices[ids == 0].mean(axis=0)
@@ -350,11 +299,22 @@ def _run_operator(operator, ob, **kwargs):
         raise RuntimeError(f"{operator.idname_py()} returned {result}")
 
 
-def measure_ours(case, moves, keep_result=False):
-    """Detail Deform through its operators: bind, then ``moves`` moves; returns a result dict."""
+#: Settings of ``Object.detail_deform`` per configuration of ours (the defaults: none changed).
+COURSE_SETTINGS = {"detail_size_auto": False, "detail_size": 0.0, "rotations": "LINEAR"}
+LINEAR_SETTINGS = {"rotations": "LINEAR"}
+DEFAULT_SETTINGS = {}
+
+
+def measure_ours(case, moves, keep_result=False, settings_values=LINEAR_SETTINGS, method=OURS):
+    """Detail Deform through its operators: bind, then ``moves`` moves; returns a result dict.
+
+    settings_values: ``Object.detail_deform`` properties set before Bind (by default Linear rotations
+    with the Auto detail size, the interactive path); method: the row's name."""
     with PeakMemory() as memory:
         ob, empties, binds = rigged_object(case, f"dd {case.n_vertices} {case.n_handles}")
         settings = ob.detail_deform
+        for name, value in settings_values.items():
+            setattr(settings, name, value)
         for h in range(case.n_handles):
             item = settings.handles.add()
             item.vertex_group, item.empty = f"handle {h}", empties[h]
@@ -378,7 +338,7 @@ def measure_ours(case, moves, keep_result=False):
         _run_operator(bpy.ops.object.detail_deform_unbind, ob)  # drops the add-on's in-memory deformer
     remove_objects([ob, *empties])
     result = {
-        "method": OURS,
+        "method": method,
         "bind_s": bind,
         "move_ms": 1e3 * float(np.median(times)),
         "moves": len(times),
@@ -392,12 +352,15 @@ def measure_ours(case, moves, keep_result=False):
 
 
 def measure_core(case):
-    """Detail Deform's core alone (float64 moves, as the add-on binds it), with bench_core's timing."""
+    """Detail Deform's core alone (float64 moves, Auto detail size, Linear: as the add-on measured here
+    binds it), with bench_core's timing."""
     from deform_addon.core import Deformer
+    from deform_addon.core.smooth_rest import default_detail_size
 
     with PeakMemory() as memory:
         started = time.perf_counter()
-        deformer = Deformer(case.vertices, case.triangles, case.handle_ids, n_handles=case.n_handles)
+        size = default_detail_size(case.vertices, case.triangles)  # as the add-on's Auto, Linear
+        deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, n_handles=case.n_handles)
         bind = time.perf_counter() - started
         move = median_move_ms(deformer, case.pose)
         factor, basis = deformer.timings["factor"], deformer.timings["basis"]
@@ -645,7 +608,7 @@ def quality(out_dir, scenarios):
         case = survey_case(scenario)
         transforms = case.transforms(1.0)
         diagonal = float(np.linalg.norm(np.ptp(case.vertices, axis=0)))
-        ours = measure_ours(case, 1, keep_result=True)
+        ours = measure_ours(case, 1, keep_result=True, settings_values=COURSE_SETTINGS)
         reference = Deformer(case.vertices, case.triangles, case.handle_ids, n_handles=case.n_handles)
         shapes = {"rest S": case.vertices, OURS + " S'": ours["positions"], CORE64: reference.deform(transforms)}
         errors = {OURS: ours["handle_error"], CORE64: handle_error(case, transforms, shapes[CORE64])}
