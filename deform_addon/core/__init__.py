@@ -5,12 +5,13 @@
 >>> result = d.deform(transforms)                     # (H,4,4) -> S', (n,3)
 """
 
-from .deformer import STAGES, Deformer
+from .deformer import ROTATIONS, STAGES, Deformer
 from .handle_files import read_def, read_handles, read_sel, write_handles
 from .mesh_io import read_mesh, write_mesh
 
 __all__ = [
     "Deformer",
+    "ROTATIONS",
     "STAGES",
     "read_def",
     "read_handles",

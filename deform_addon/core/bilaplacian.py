@@ -1,23 +1,40 @@
-"""The bi-Laplacian energy matrix ``A = L M^-1 L`` of the course exercise, built with libigl."""
+"""The mesh operators of the method, built with libigl: the cotangent matrix, the mass and ``A = L M^-1 L``."""
+
+from dataclasses import dataclass
 
 import igl
+import numpy as np
 import scipy.sparse as sp
 
 
-def bilaplacian(vertices, triangles):
-    """Return ``A = L M^-1 L`` as an ``(n, n)`` CSC matrix, for a mesh whose every vertex is in a face.
+@dataclass(frozen=True)
+class MeshOperators:
+    """The operators of one mesh: cotangent ``(n, n)`` (libigl's, negative semidefinite, no area
+    division), mass ``(n,)`` (the diagonal of the Voronoi mass matrix) and energy ``(n, n)``, the
+    bi-Laplacian ``A = L M^-1 L``; all sparse matrices CSC."""
 
-    ``L`` is libigl's cotangent matrix (no area division) and ``M`` its Voronoi mass matrix.
+    cotangent: sp.csc_matrix
+    mass: np.ndarray
+    energy: sp.csc_matrix
+
+
+def mesh_operators(vertices, triangles):
+    """Return the ``MeshOperators`` of a mesh whose every vertex is in a face.
+
     vertices: ``(n, 3)`` float64; triangles: ``(m, 3)`` int64, all indices below n, no degenerate face
-    (see ``topology.degenerate_faces``), so every cotangent and every mass is finite and positive mass.
+    (see ``topology.degenerate_faces``), so every cotangent is finite and every mass positive.
     """
-    L = igl.cotmatrix(vertices, triangles)
-    M = igl.massmatrix(vertices, triangles, igl.MASSMATRIX_TYPE_VORONOI)
-    inverse_mass = sp.diags(1.0 / M.diagonal())
-    return (L @ inverse_mass @ L).tocsc()
+    cotangent = igl.cotmatrix(vertices, triangles).tocsc()
+    mass = igl.massmatrix(vertices, triangles, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+    energy = (cotangent @ sp.diags(1.0 / mass) @ cotangent).tocsc()
+    return MeshOperators(cotangent, mass, energy)
+
+
+def bilaplacian(vertices, triangles):
+    """Return ``A = L M^-1 L`` as an ``(n, n)`` CSC matrix (see ``mesh_operators``)."""
+    return mesh_operators(vertices, triangles).energy
 
 
 def restrict(matrix, rows, cols):
     """Return ``matrix[rows][:, cols]`` as CSC; rows and cols are int index arrays."""
     return matrix[rows][:, cols].tocsc()
-
