@@ -14,6 +14,7 @@ import numpy as np
 
 from . import mesh_data
 from .core import Deformer
+from .core.smooth_rest import default_detail_size
 
 #: The core's name of each stage the panel offers.
 CORE_STAGE = {"RESULT": "result", "REST": "rest", "SMOOTH": "smooth", "SMOOTH_DEFORMED": "smooth-deformed"}
@@ -23,15 +24,17 @@ class Binding:
     """The in-memory state of one bound object: its deformer and what it last wrote.
 
     deformer: the core ``Deformer`` (double-precision moves: in single precision, thin parts of B lose
-    their frames to rounding); fingerprint, signature: the topology and the
-    handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None;
-    unreported_warnings: what the bind found that no operator has told the artist yet.
+    their frames to rounding); fingerprint, signature, detail_setting: the topology, the handle groups
+    and the detail size setting it was built for; shown: (stage, ``(H, 4, 4)`` transforms, rotations)
+    last written, or None; unreported_warnings: what the bind found that no operator has told the
+    artist yet.
     """
 
-    def __init__(self, deformer, fingerprint, signature, warnings):
+    def __init__(self, deformer, fingerprint, signature, detail_setting, warnings):
         self.deformer = deformer
         self.fingerprint = fingerprint
         self.signature = signature
+        self.detail_setting = detail_setting
         self.unreported_warnings = list(warnings)
         self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
         self.shown = None
@@ -155,7 +158,21 @@ def bind(ob, progress=None):
     ids, problems = handle_ids(ob)
     if ids.max() < 0:
         raise ValueError(f"No handle of {ob.name} has any vertex: assign vertices to the handles' vertex groups.")
-    deformer = Deformer(rest, triangles, ids, progress, n_handles=len(settings.handles))
+    if settings.detail_size_auto:  # rounded as the property stores it, so the setting compares equal
+        detail_size = float(np.float32(default_detail_size(rest, triangles)))
+    else:
+        detail_size = settings.detail_size
+    deformer = Deformer(
+        rest,
+        triangles,
+        ids,
+        detail_size=detail_size,
+        rotations=settings.rotations.lower(),
+        progress=progress,
+        n_handles=len(settings.handles),
+    )
+    if settings.detail_size_auto:
+        settings["detail_size"] = detail_size  # as stored, without the update that switches Auto off
 
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
@@ -167,7 +184,9 @@ def bind(ob, progress=None):
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
-    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings)
+    binding = Binding(
+        deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), detail_setting(settings), warnings
+    )
     forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
@@ -198,35 +217,56 @@ def ensure_binding(ob):
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     binding = _bindings.get(_key(ob))
-    if binding is None or binding.fingerprint != fingerprint or binding.signature != handle_signature(ob):
+    if (
+        binding is None
+        or binding.fingerprint != fingerprint
+        or binding.signature != handle_signature(ob)
+        or binding.detail_setting != detail_setting(settings)
+    ):
         binding = bind(ob)
     return binding
 
 
+def detail_setting(settings):
+    """Return what a binding's detail size was chosen by: ``("auto",)`` or ``("size", L)``."""
+    return ("auto",) if settings.detail_size_auto else ("size", settings.detail_size)
+
+
 # ------------------------------------------------------------------------------- updating
-def update(ob, only_if_changed=False):
+def update(ob, only_if_changed=False, rotations=None):
     """Write the chosen stage of ob from its Empties' current transforms; return True if written.
 
-    only_if_changed: skip the write when neither the stage nor any transform changed since the last
-    one (the live paths). Raises ``ValueError`` without touching the mesh when it cannot update.
+    only_if_changed: skip the write when neither the stage, the rotations nor any transform changed
+    since the last one (the live paths). rotations: ``"LINEAR"`` or ``"RIGID"`` instead of the
+    object's setting (Live Edit shows the fast linear result while a handle moves). Raises
+    ``ValueError`` without touching the mesh when it cannot update.
     """
     started = time.perf_counter()
     settings = ob.detail_deform
+    rotations = rotations or settings.rotations
     transforms = handle_transforms(ob) if settings.is_bound else None
-    if only_if_changed and _shows(ob, transforms):
+    if only_if_changed and _shows(ob, transforms, rotations):
         return False
     binding = ensure_binding(ob)
     stage = settings.stage
-    positions = _stage_positions(binding, stage, transforms)
+    positions = _stage_positions(binding, stage, transforms, rotations)
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     mesh_data.write_positions(ob.data, positions)
-    binding.shown = (stage, transforms)
+    binding.shown = (stage, transforms, rotations)
     settings.update_time = time.perf_counter() - started
     return True
 
 
-def _shows(ob, transforms):
+def handles_moved(ob):
+    """Return True unless ob's mesh shows an update for the handles' current transforms."""
+    binding = _bindings.get(_key(ob))
+    if binding is None or binding.shown is None or not ob.detail_deform.is_bound:
+        return True
+    return not np.array_equal(binding.shown[1], handle_transforms(ob))
+
+
+def _shows(ob, transforms, rotations):
     """Return True if ob's mesh already shows its stage for ``(H, 4, 4)`` transforms (nothing to write).
 
     The live paths ask this on every depsgraph update, before the topology check, so an update that
@@ -235,16 +275,20 @@ def _shows(ob, transforms):
     binding = _bindings.get(_key(ob))
     if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
         return False
-    shown_stage, shown_transforms = binding.shown
-    return shown_stage == ob.detail_deform.stage and np.array_equal(shown_transforms, transforms)
+    shown_stage, shown_transforms, shown_rotations = binding.shown
+    return (
+        shown_stage == ob.detail_deform.stage
+        and shown_rotations == rotations
+        and np.array_equal(shown_transforms, transforms)
+    )
 
 
-def _stage_positions(binding, stage, transforms):
+def _stage_positions(binding, stage, transforms, rotations):
     """Return the ``(n, 3)`` positions of one panel stage for ``(H, 4, 4)`` transforms."""
     deformer = binding.deformer
     if stage == "RESULT":
-        return deformer.deform(transforms, out=binding.buffer)
-    return deformer.stage(CORE_STAGE[stage], transforms)
+        return deformer.deform(transforms, out=binding.buffer, rotations=rotations.lower())
+    return deformer.stage(CORE_STAGE[stage], transforms, rotations=rotations.lower())
 
 
 def take_warnings(ob):
@@ -331,8 +375,13 @@ def live_switched(ob, context):
         settings.live = False
 
 
-def follow_live_objects(scene):
-    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers)."""
+def follow_live_objects(scene, preview=False):
+    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers).
+
+    preview: an object with Rigid rotations whose handles moved gets the fast linear result (the
+    caller writes the rigid one once the handles rest). Returns True if any preview was written.
+    """
+    previewed = False
     for ob in scene.objects:
         if ob.type != "MESH" or ob.mode == "EDIT":
             continue
@@ -340,7 +389,11 @@ def follow_live_objects(scene):
         if not (settings.live and settings.is_bound):
             continue
         try:
-            update(ob, only_if_changed=True)
+            if preview and settings.rotations == "RIGID" and handles_moved(ob):
+                previewed |= update(ob, only_if_changed=True, rotations="LINEAR")
+            else:
+                update(ob, only_if_changed=True)
         except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
             print(f"Detail Deform: live update of {ob.name} stopped: {error}")
             settings.live = False
+    return previewed

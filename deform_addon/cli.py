@@ -1,7 +1,10 @@
 """Deform a mesh file from the command line, without Blender.
 
     python -m deform_addon.cli MESH --sel FILE.sel [--def FILE.def] -o OUT [--stage STAGE]
-    python -m deform_addon.cli MESH --handles FILE.json -o OUT [--stage STAGE]
+        [--detail-size L|auto] [--rotations linear|rigid]
+    python -m deform_addon.cli MESH --handles FILE.json -o OUT [--stage STAGE] [...]
+
+Without --detail-size and --rotations it runs the course's method exactly (detail size 0, linear).
 
 Prints one summary line on stdout, each deformer warning as ``warning: ...`` on stderr, and a problem
 with the input as one ``error: ...`` line on stderr with exit status 2.
@@ -11,9 +14,10 @@ import argparse
 import sys
 import time
 
-from .core import STAGES, Deformer
+from .core import ROTATIONS, STAGES, Deformer
 from .core.handle_files import read_def, read_handles, read_sel, survey_handles, survey_transforms
 from .core.mesh_io import mesh_format, read_mesh, write_mesh
+from .core.smooth_rest import DEFAULT_DETAIL_EDGES, default_detail_size
 
 _EPILOG = """\
 file formats:
@@ -31,6 +35,14 @@ file formats:
 
 stages: rest (the input), smooth (the smooth rest surface B), smooth-deformed (B' after
 the move), result (the deformed mesh S' = B' + details; the default).
+
+quality at large motions:
+  --detail-size L   features smaller than L (mesh units) ride along as details, larger shape
+                    stays in the smooth surface, so long thin parts do not collapse; 'auto' is
+                    five mean edge lengths (the extension's default); 0, the default here, is
+                    the course's method.
+  --rotations R     linear (the course, the default here) or rigid: as-rigid-as-possible steps
+                    after the linear move, so bends and twists turn like a rod (slower).
 
 exit status: 0 done; 2 bad arguments or a file that cannot be read or written (one
 'error:' line on stderr).
@@ -57,7 +69,30 @@ def _parser():
     )
     parser.add_argument("-o", "--output", metavar="OUT", required=True, help="the mesh to write (.off, .obj or .ply)")
     parser.add_argument("--stage", choices=STAGES, default="result", help="the surface to write (default: %(default)s)")
+    parser.add_argument(
+        "--detail-size",
+        metavar="L",
+        type=_detail_size,
+        default=0.0,
+        help=f"detail size in mesh units, or 'auto' ({DEFAULT_DETAIL_EDGES:g} mean edge lengths); default 0",
+    )
+    parser.add_argument(
+        "--rotations", choices=ROTATIONS, default="linear", help="how B' follows rotations (default: %(default)s)"
+    )
     return parser
+
+
+def _detail_size(text):
+    """argparse type of --detail-size: 'auto' or a finite length >= 0."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a length or 'auto', not {text!r}") from None
+    if not (value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite length of 0 or more, not {text!r}")
+    return value
 
 
 def _parse(argv):
@@ -86,7 +121,8 @@ def _run(args):
     vertices, triangles = read_mesh(args.mesh)
     handle_ids, transforms, notes = _handles(args, len(vertices))
     started = time.perf_counter()
-    deformer = Deformer(vertices, triangles, handle_ids)
+    detail_size = default_detail_size(vertices, triangles) if args.detail_size == "auto" else args.detail_size
+    deformer = Deformer(vertices, triangles, handle_ids, detail_size=detail_size, rotations=args.rotations)
     bind_ms = 1e3 * (time.perf_counter() - started)
     started = time.perf_counter()
     surface = deformer.stage(args.stage, transforms)

@@ -15,13 +15,21 @@ from . import binding, mesh_data
 #: Increased on every file load, so a session knows the file it started in is gone.
 _file_generation = [0]
 
+#: With Rigid rotations, Live Edit shows the linear result while a handle moves, and the rigid one
+#: once no handle has moved for this long (seconds).
+SETTLE_SECONDS = 0.25
+
 
 class LiveSession:
     """One live editing session on one mesh object: start, tick on every timer event, end.
 
     Starting binds the object if needed and keeps its shape from before, ``(n, 3)`` float32, for
     cancel. ``tick`` returns "updated", "idle" or a sentence saying why the session has to end.
+    With Rigid rotations a tick shows the Linear result while the handles move and the Rigid one
+    once they have rested for ``SETTLE_SECONDS`` (``clock`` gives the time, for tests).
     """
+
+    clock = staticmethod(time.monotonic)
 
     def __init__(self, ob):
         if ob is not None and ob.type == "MESH" and not ob.detail_deform.is_bound:
@@ -33,6 +41,7 @@ class LiveSession:
         self.generation = _file_generation[0]
         self.updates = 0
         self.last_update_seconds = 0.0
+        self.moved_at = None
 
     def object(self):
         """Return the session's object, or None if it was deleted, renamed away or the file changed."""
@@ -50,7 +59,7 @@ class LiveSession:
             return f"{ob.name} entered Edit Mode."
         started = time.perf_counter()
         try:
-            written = binding.update(ob, only_if_changed=True)
+            written = self._update(ob)
         except ValueError as error:
             return str(error)
         if not written:
@@ -58,6 +67,18 @@ class LiveSession:
         self.updates += 1
         self.last_update_seconds = time.perf_counter() - started
         return "updated"
+
+    def _update(self, ob):
+        """Write what the mesh should show now; return True if anything was written."""
+        if ob.detail_deform.rotations != "RIGID":
+            return binding.update(ob, only_if_changed=True)
+        now = self.clock()
+        if binding.handles_moved(ob):
+            self.moved_at = now
+            return binding.update(ob, only_if_changed=True, rotations="LINEAR")
+        if self.moved_at is not None and now - self.moved_at < SETTLE_SECONDS:
+            return False
+        return binding.update(ob, only_if_changed=True)
 
     def cancel(self):
         """Restore the shape from before the session (if the object is still there and unchanged)."""
@@ -67,7 +88,14 @@ class LiveSession:
             binding.forget_shown(ob)
 
     def confirm(self):
-        """Keep the result (the operator's undo step records it)."""
+        """Keep the result in the selected rotations (the operator's undo step records it).
+
+        A linear preview still showing (Enter pressed right after a move) is replaced by the rigid
+        result first.
+        """
+        ob = self.object()
+        if ob is not None and ob.mode != "EDIT":
+            binding.update(ob, only_if_changed=True)
 
     def header(self):
         """Return the text for the 3D View header while the session runs."""
@@ -106,6 +134,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
         if status not in ("updated", "idle"):
             self.report({"ERROR"}, status)
             return {"CANCELLED"}
+        self._session.confirm()
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -161,7 +190,26 @@ def _on_depsgraph_update(scene, depsgraph):
     if depsgraph.id_type_updated("OBJECT"):
         binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
     if any(update.is_updated_transform for update in depsgraph.updates):
+        preview = not bpy.app.background  # an Empty dragged in the viewport: linear until it rests
+        if binding.follow_live_objects(scene, preview=preview):
+            _last_preview[0] = time.monotonic()
+            if not bpy.app.timers.is_registered(_settle_followers):
+                bpy.app.timers.register(_settle_followers, first_interval=SETTLE_SECONDS)
+
+
+#: When Follow Empties last wrote a linear preview (time.monotonic()).
+_last_preview = [0.0]
+
+
+def _settle_followers():
+    """Timer: once no Empty has moved for ``SETTLE_SECONDS``, write the rigid results of the previews."""
+    waited = time.monotonic() - _last_preview[0]
+    if waited < SETTLE_SECONDS:
+        return SETTLE_SECONDS - waited
+    scene = bpy.context.scene
+    if scene is not None:
         binding.follow_live_objects(scene)
+    return None
 
 
 @persistent

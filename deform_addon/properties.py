@@ -21,10 +21,27 @@ STAGE_ITEMS = [
 ]
 
 
+#: How the smooth surface follows rotations of the handles.
+ROTATION_ITEMS = [
+    (
+        "RIGID",
+        "Rigid",
+        "Bends and twists turn the surface like a real rod (as-rigid-as-possible steps after each move; "
+        "slower: Live Edit shows Linear while a handle moves)",
+    ),
+    ("LINEAR", "Linear", "The course's method: the smooth surface is linear in the handle transforms (fastest)"),
+]
+
+
 def _redraw_stage(settings, context):
     from . import binding
 
     binding.show_stage_after_change(settings.id_data, context)
+
+
+def _edit_detail_size(settings, context):
+    settings["detail_size_auto"] = False  # a size chosen by hand stays; Bind no longer replaces it
+    _redraw_stage(settings, context)
 
 
 def _toggle_live(settings, context):
@@ -56,6 +73,27 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     handles: CollectionProperty(type=DetailDeformHandle)
     active_handle_index: IntProperty(name="Active Handle")
     stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default="RESULT", update=_redraw_stage)
+    detail_size: FloatProperty(
+        name="Detail Size",
+        description=(
+            "Features smaller than this ride along as details; larger shape belongs to the smooth surface. "
+            "0 is the course's method. Changing it rebinds"
+        ),
+        min=0.0,
+        soft_max=10.0,
+        default=0.0,
+        precision=4,
+        subtype="DISTANCE",
+        unit="LENGTH",
+        update=_edit_detail_size,
+    )
+    detail_size_auto: BoolProperty(
+        name="Auto Detail Size",
+        description="Choose the detail size from the mesh at Bind (five mean edge lengths)",
+        default=True,
+        update=_redraw_stage,
+    )
+    rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default="RIGID", update=_redraw_stage)
     live: BoolProperty(
         name="Live",
         description="Follow the Empties on every change and frame, like a modifier (the object must be bound)",

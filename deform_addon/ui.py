@@ -28,6 +28,12 @@ def draw_detail_deform(layout, ob):
     column.separator()
     column.operator("object.detail_deform_import_handles", icon="IMPORT", text="")
 
+    column = layout.column(align=True)
+    row = column.row(align=True)
+    row.prop(settings, "detail_size")
+    row.prop(settings, "detail_size_auto", text="", icon="AUTO")
+    column.row().prop(settings, "rotations", expand=True)
+
     row = layout.row(align=True)
     row.scale_y = 1.3
     if settings.is_bound:

@@ -58,6 +58,20 @@ def add_handle(ob, name, indices, with_empty=True):
     return empty
 
 
+def core_options(ob):
+    """The core ``Deformer`` options that match ob's settings (call after Bind, which sets Auto's size)."""
+    settings = ob.detail_deform
+    return {"detail_size": settings.detail_size, "rotations": settings.rotations.lower()}
+
+
+def use_course_method(ob):
+    """Set ob to the course's method exactly: detail size 0, linear rotations."""
+    settings = ob.detail_deform
+    settings.detail_size_auto = False
+    settings.detail_size = 0.0
+    settings.rotations = "LINEAR"
+
+
 def positions(ob):
     """Return the ``(n, 3)`` float64 positions of ob's mesh, in ob's space."""
     flat = np.empty(len(ob.data.vertices) * 3, dtype=np.float32)

@@ -30,8 +30,9 @@ def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
 
 
-def test_confirm_keeps_the_result(scene_with_handle, glue):
+def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
+    ob.detail_deform.rotations = "LINEAR"
     session = glue.live.LiveSession(ob)
     move(empty, 0.4)
     session.tick()
@@ -39,6 +40,41 @@ def test_confirm_keeps_the_result(scene_with_handle, glue):
     session.confirm()
     np.testing.assert_array_equal(positions(ob), kept)
     assert not np.allclose(kept, vertices)
+
+    ob.detail_deform.rotations = "RIGID"  # a linear preview still showing becomes the rigid result
+    session = glue.live.LiveSession(ob)
+    move(empty, 0.3)
+    assert session.tick() == "updated"
+    preview = positions(ob)
+    session.confirm()
+    confirmed = positions(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(confirmed, positions(ob))
+    assert not np.allclose(confirmed, preview, atol=1e-4)
+
+
+def test_rigid_live_edit_previews_linear_while_moving_and_settles_rigid(scene_with_handle, glue):
+    ob, empty, vertices = scene_with_handle
+    assert ob.detail_deform.rotations == "RIGID"  # the default
+    session = glue.live.LiveSession(ob)
+    now = [100.0]
+    session.clock = lambda: now[0]
+    session.tick()
+    move(empty, 0.5)
+    assert session.tick() == "updated"
+    preview = positions(ob)
+    deformer = glue.binding.ensure_binding(ob).deformer
+    linear = deformer.deform(glue.binding.handle_transforms(ob), rotations="linear")
+    np.testing.assert_allclose(preview, linear, atol=1e-6)  # the preview is the linear result
+    now[0] += 0.1
+    assert session.tick() == "idle"  # not rested long enough
+    now[0] += glue.live.SETTLE_SECONDS
+    assert session.tick() == "updated"
+    settled = positions(ob)
+    assert session.tick() == "idle"
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
+    assert not np.allclose(settled, preview, atol=1e-4)
 
 
 def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_handle, glue):

@@ -3,7 +3,16 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, add_handle, evaluated_positions, grid, mesh_object, positions, two_handle_grid
+from blender_scene import (
+    activate,
+    add_handle,
+    core_options,
+    evaluated_positions,
+    grid,
+    mesh_object,
+    positions,
+    two_handle_grid,
+)
 from helpers_data import COURSE, SURVEY_SCENARIOS
 from mathutils import Euler, Matrix, Vector
 
@@ -19,7 +28,7 @@ def expected_result(ob, rest, ids, empties_and_bind):
         transforms.append(np.linalg.inv(world) @ np.array(empty.matrix_world) @ np.linalg.inv(bind_matrix) @ world)
     ob.data.calc_loop_triangles()
     triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
-    return Deformer(rest, triangles, ids).deform(np.stack(transforms))
+    return Deformer(rest, triangles, ids, **core_options(ob)).deform(np.stack(transforms))
 
 
 def grid_ids(vertices):
@@ -229,7 +238,7 @@ def test_imported_survey_handles_reproduce_the_core_result(empty_scene, name):
     bpy.ops.object.detail_deform_bind()
     ids = survey_handles(read_sel(sel_path, len(vertices)))
     rest = vertices.astype(np.float32).astype(np.float64)
-    expected = Deformer(rest, triangles, ids).deform(np.stack([np.eye(4), read_def(def_path)]))
+    expected = Deformer(rest, triangles, ids, **core_options(ob)).deform(np.stack([np.eye(4), read_def(def_path)]))
     np.testing.assert_allclose(positions(ob), expected, atol=1e-4 * np.ptp(vertices))
 
 

@@ -3,7 +3,15 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import evaluated_positions, grid, mesh_object, positions, two_handle_grid
+from blender_scene import (
+    core_options,
+    evaluated_positions,
+    grid,
+    mesh_object,
+    positions,
+    two_handle_grid,
+    use_course_method,
+)
 from mathutils import Matrix
 
 from deform_addon.core import Deformer
@@ -19,12 +27,19 @@ def core_result(ob, vertices, handle_ids, transforms):
     """S' of the core engine for the same mesh (triangulated as Blender does) and transforms."""
     ob.data.calc_loop_triangles()
     triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
-    return Deformer(vertices, triangles, handle_ids).deform(transforms)
+    return Deformer(vertices, triangles, handle_ids, **core_options(ob)).deform(transforms)
 
 
-def test_bind_update_matches_core_and_reset_restores(bent_grid):
+@pytest.mark.parametrize("method", ["defaults", "course"])
+def test_bind_update_matches_core_and_reset_restores(bent_grid, method):
     ob, empty, vertices = bent_grid
+    if method == "course":
+        use_course_method(ob)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    if method == "course":
+        assert core_options(ob) == {"detail_size": 0.0, "rotations": "linear"}
+    else:  # Auto: five mean edge lengths of the 0.1-spaced grid, rigid rotations
+        assert 0.4 < ob.detail_deform.detail_size < 0.7 and ob.detail_deform.rotations == "RIGID"
     assert ob.detail_deform.is_bound and ob.detail_deform.vertex_count == len(vertices)
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # binding moves nothing
 
