@@ -161,7 +161,7 @@ property list uchar int vertex_index
 property float quality
 end_header
 """
-    rows = "".join(f"0.5 {x!r} {y!r} 255 {z!r}\n" for x, y, z in QUAD_AND_TRIANGLE)
+    rows = "".join(f"0.5 {x!r} {y!r} 255 {z!r}\n" for x, y, z in QUAD_AND_TRIANGLE.tolist())
     text = header + rows + "2 0.1 0.2 7\n" + "1 4 0 1 2 3 0.5\n1 3 1 4 2 0.5\n"
     V, F = read_mesh(wrote(tmp_path, "variants.ply", text))
     assert np.array_equal(V, QUAD_AND_TRIANGLE)
