@@ -5,13 +5,14 @@ REQUIREMENTS ?= requirements.txt
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cksum < $(REQUIREMENTS) | cut -d' ' -f1)
 
-.PHONY: help venv lint test demo bench package test-blender-4.2 clean
+.PHONY: help venv lint test test-fast demo bench package test-blender-4.2 clean
 
 help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
 	@echo "make bench     side-by-side benchmark against Laplacian Deform; table and plot into out/bench/"
 	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
+	@echo "make test-fast lint and the suite without the tests marked slow (the install test, the 640k mesh)"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
 	@echo "make sample-blends     regenerate sample_blends/ (written by Blender 4.2's bpy, the oldest supported)"
 
@@ -41,6 +42,9 @@ bench: $(STAMP)
 
 package: $(STAMP)
 	$(PY) -m scripts.package --dist dist
+
+test-fast: lint
+	$(PY) -m pytest -m "not slow"
 
 test-blender-4.2:
 	$(MAKE) test VENV=.venv-4.2 REQUIREMENTS=requirements-blender-4.2.txt

@@ -248,6 +248,7 @@ def test_vector_reexport_sanity():
     assert Vector((1, 2, 3)).length > 0
 
 
+@pytest.mark.slow
 def test_large_mesh_with_fifty_handles_binds_with_progress_and_deforms(empty_scene, glue):
     """640k vertices, 50 handles: bind within memory, report progress, and deform to a finite mesh."""
     import resource

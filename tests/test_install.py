@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
@@ -102,6 +104,7 @@ def _package_module():
     return module
 
 
+@pytest.mark.slow
 def test_zip_installs_unpacks_wheels_and_deforms(tmp_path):
     package = _package_module()
     try:
