@@ -1,11 +1,20 @@
 # Detail Deform: every target sets up .venv itself (Python 3.11, pinned requirements.txt).
-PYTHON ?= python3.11
+# PYTHON_VERSION is the one Python the bpy module of REQUIREMENTS is built for; PYTHON the interpreter
+# that makes the venv: by default python<version> from PATH, or else pyenv's newest <version>.x.
+PYTHON_VERSION ?= 3.11
+PYTHON ?= $(call find_python,$(PYTHON_VERSION))
 VENV   ?= .venv
 REQUIREMENTS ?= requirements.txt
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cksum < $(REQUIREMENTS) | cut -d' ' -f1)
 
-.PHONY: help venv lint test test-fast demo bench package test-blender-4.2 clean
+# $(call find_python,3.13): the path of a working python3.13 (a pyenv shim alone fails when the pyenv
+# version in force is another one), or plain python3.13 when none is found (the check below says so).
+find_python = $(or $(shell { python$(1) -c 'import sys; print(sys.executable)' || \
+  PYENV_VERSION=$$(pyenv versions --bare 2>/dev/null | grep -x '$(subst .,\.,$(1))\.[0-9]*' | sort -t. -k3 -n | tail -1) \
+  python$(1) -c 'import sys; print(sys.executable)'; } 2>/dev/null),python$(1))
+
+.PHONY: help venv lint test test-fast demo bench package test-blender-4.2 test-blender-5.3 clean
 
 help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
@@ -14,16 +23,17 @@ help:
 	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
 	@echo "make test-fast lint and the suite without the tests marked slow (the install test, the 640k mesh)"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
+	@echo "make test-blender-5.3  the suite on Blender 5.3's bpy module (in .venv-5.3, Python 3.13)"
 	@echo "make sample-blends     regenerate sample_blends/ (written by Blender 4.2's bpy, the oldest supported)"
 
 venv: $(STAMP)
 
 $(STAMP): $(REQUIREMENTS)
 	@command -v $(PYTHON) >/dev/null 2>&1 || { \
-	  echo "make: Detail Deform needs Python 3.11 (the bpy module is built for exactly 3.11)." >&2; \
-	  echo "make: install it, or point PYTHON= at a python3.11 (make test PYTHON=/path/to/python3.11)." >&2; exit 2; }
-	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
-	  echo "make: $(PYTHON) is Python $$($(PYTHON) -c 'import platform; print(platform.python_version())'), but bpy needs exactly 3.11; set PYTHON=/path/to/python3.11." >&2; exit 2; }
+	  echo "make: $(REQUIREMENTS) needs Python $(PYTHON_VERSION) (its bpy module is built for exactly $(PYTHON_VERSION))." >&2; \
+	  echo "make: install it, or point PYTHON= at a python$(PYTHON_VERSION) (PYTHON=/path/to/python$(PYTHON_VERSION))." >&2; exit 2; }
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != tuple(map(int, "$(PYTHON_VERSION)".split("."))))' || { \
+	  echo "make: $(PYTHON) is Python $$($(PYTHON) -c 'import platform; print(platform.python_version())'), but bpy needs exactly $(PYTHON_VERSION); set PYTHON=/path/to/python$(PYTHON_VERSION)." >&2; exit 2; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r $(REQUIREMENTS)
 	@rm -f $(VENV)/.installed-*; touch $@
@@ -47,7 +57,10 @@ test-fast: lint
 	$(PY) -m pytest -m "not slow"
 
 test-blender-4.2:
-	$(MAKE) test VENV=.venv-4.2 REQUIREMENTS=requirements-blender-4.2.txt
+	$(MAKE) test VENV=.venv-4.2 REQUIREMENTS=requirements-blender-4.2.txt PYTHON_VERSION=3.11
+
+test-blender-5.3:
+	$(MAKE) test VENV=.venv-5.3 REQUIREMENTS=requirements-blender-5.3.txt PYTHON_VERSION=3.13
 
 clean:
 	rm -rf out dist wheels .pytest_cache
