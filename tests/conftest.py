@@ -54,3 +54,15 @@ def empty_scene(extension):
 def glue(extension):
     """The add-on's Blender-side package, as Blender imported it (``...detail_deform.deform_addon``)."""
     return sys.modules[f"{ADDON_MODULE}.deform_addon"]
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """Flush pytest's closing summary to the log before the interpreter's exit handlers run.
+
+    The summary sits in the block-buffered stdout of a file or pipe until Python flushes it, which it
+    does only after the atexit handlers; the bpy module registers its own (Blender's shutdown), and an
+    exit from inside one would end the process with the summary unwritten.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
