@@ -2,7 +2,7 @@
 
 Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (README, "Choice of solver"):
 ``cvxopt.cholmod`` (supernodal; on this project's 2-core machine it factors the 160k-vertex system in
-0.66 s against cholespy's 2.8 s) where its wheel loads, and ``cholespy`` otherwise (its wheels cover
+0.74 s against cholespy's 3.16 s) where its wheel loads, and ``cholespy`` otherwise (its wheels cover
 older macOS releases than cvxopt's).
 """
 
@@ -53,9 +53,7 @@ class SparseCholesky:
                 self._factor = CholeskySolverD(
                     self.size, lower.indptr.astype(np.int32), lower.indices.astype(np.int32), lower.data, MatrixType.CSC
                 )
-        except ArithmeticError:
-            raise ValueError(NOT_POSITIVE_DEFINITE) from None
-        except ValueError:
+        except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
     def solve(self, right_sides):
@@ -81,9 +79,19 @@ def _lower_triangle(matrix):
 
 
 def _cvxopt_factor(lower):
-    """Return cvxopt's CHOLMOD factor of the matrix whose lower triangle is ``lower`` (CSC)."""
+    """Return cvxopt's CHOLMOD factor of the matrix whose lower triangle is ``lower`` (CSC).
+
+    The triplets go to cvxopt as numpy arrays through the buffer protocol, not as Python lists. Its
+    integer matrices hold ``Py_ssize_t`` (``np.intp``: 64-bit on Linux, macOS and Windows alike, where
+    C ``long`` and so ``np.dtype('l')`` is 32-bit), so the indices are copied once, without a conversion.
+    """
     coo = lower.tocoo()
-    triplets = _cvxopt_spmatrix(coo.data.tolist(), coo.row.tolist(), coo.col.tolist(), lower.shape)
+    triplets = _cvxopt_spmatrix(
+        _cvxopt_matrix(coo.data),
+        _cvxopt_matrix(coo.row.astype(np.intp)),
+        _cvxopt_matrix(coo.col.astype(np.intp)),
+        lower.shape,
+    )
     factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
     _cvxopt_cholmod.numeric(triplets, factor)
     return factor
