@@ -3,6 +3,7 @@
 import igl
 import numpy as np
 import pytest
+import scipy.sparse.linalg as spla
 from helpers_data import COURSE, SURVEY_SCENARIOS
 
 from deform_addon.core import Deformer
@@ -108,15 +109,29 @@ def _inverse_mass(vertices, triangles):
     return type(M)((1.0 / M.diagonal(), (np.arange(M.shape[0]), np.arange(M.shape[0]))), shape=M.shape)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_every_solver_backend_gives_the_same_factor(bar, backend):
+def test_every_solver_backend_gives_the_same_solution(bar):
+    """Each backend solves the system (small residual), and all give the same solution, that of scipy's LU."""
     vertices, triangles, ids, transforms, deformer = bar
     A = igl.cotmatrix(vertices, triangles) @ _inverse_mass(vertices, triangles) @ igl.cotmatrix(vertices, triangles)
     free = np.flatnonzero(ids < 0)
     A_ff = A.tocsr()[free][:, free]
     b = np.random.default_rng(1).normal(size=(len(free), 3))
-    x = SparseCholesky(A_ff, backend=backend).solve(b)
-    np.testing.assert_allclose(A_ff @ x, b, atol=1e-6 * np.abs(b).max())
+    reference = spla.spsolve(A_ff.tocsc(), b)
+    solutions = {backend: SparseCholesky(A_ff, backend=backend).solve(b) for backend in BACKENDS}
+    assert set(solutions) == {"cvxopt", "cholespy"}  # both are pinned in every requirements file
+    for backend, x in solutions.items():
+        np.testing.assert_allclose(A_ff @ x, b, atol=1e-6 * np.abs(b).max(), err_msg=backend)
+        np.testing.assert_allclose(x, reference, rtol=0, atol=1e-9 * np.abs(reference).max(), err_msg=backend)
+    np.testing.assert_allclose(solutions["cvxopt"], solutions["cholespy"], rtol=0, atol=1e-9 * np.abs(reference).max())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
+    """cvxopt raises ArithmeticError and cholespy ValueError; both become the same ValueError."""
+    import scipy.sparse as sp
+
+    with pytest.raises(ValueError, match="not positive definite"):
+        SparseCholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), backend=backend)
 
 
 def test_single_precision_moves_stay_close_to_double(bar):
