@@ -11,6 +11,7 @@ import time
 
 import bpy
 import numpy as np
+from mathutils import Matrix
 
 from . import mesh_data
 from .core import Deformer
@@ -111,14 +112,40 @@ def empty_in_scene(empty):
         return None
 
 
-def handle_transforms(ob):
+def world_matrix(thing, depsgraph=None):
+    """Return thing's ``(4, 4)`` world matrix, as evaluated in depsgraph when one is given.
+
+    During an animation render only the render's depsgraph holds the frame's matrices; the
+    original objects keep the ones of the frame the render started on.
+    """
+    if depsgraph is not None:
+        thing = thing.evaluated_get(depsgraph)
+    return np.array(thing.matrix_world, dtype=np.float64)
+
+
+def take_bind_pose(item, empty, object_world, empty_world=None):
+    """Make the Empty's world matrix (or ``empty_world``) and the object's ``object_world`` the handle's bind pose."""
+    item.bind_matrix = _as_blender_matrix(empty.matrix_world if empty_world is None else empty_world)
+    item.bind_object_matrix = _as_blender_matrix(object_world)
+    item.bind_empty = empty
+
+
+def _as_blender_matrix(matrix):
+    """Return a 4x4 matrix (numpy or mathutils) as a ``mathutils.Matrix`` (what a matrix property takes)."""
+    return Matrix([tuple(map(float, row)) for row in np.asarray(matrix, dtype=np.float64)])
+
+
+def handle_transforms(ob, depsgraph=None):
     """Return the ``(H, 4, 4)`` motions of the handles in the mesh's own space.
 
-    For an Empty E: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @ ob.matrix_world``; a handle
-    with no Empty (or one deleted since) is a fixed anchor, the identity. An Empty assigned after
-    bind starts from where it is now (its bind matrix is taken on first use).
+    For an Empty E, as for Blender's Hook modifier: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1
+    @ ob_bind``, with ``ob_bind`` the object's world matrix when ``E_bind`` was taken, so moving the
+    object together with its Empties deforms nothing. A handle with no Empty (or one deleted since)
+    is a fixed anchor, the identity. An Empty assigned after bind starts from where it is now (its
+    bind pose is taken on first use). depsgraph: read the evaluated matrices from it (the frame
+    handler's, which during an animation render is the render's).
     """
-    world = np.array(ob.matrix_world, dtype=np.float64)
+    world = world_matrix(ob, depsgraph)
     world_inverse = np.linalg.inv(world)
     handles = ob.detail_deform.handles
     transforms = np.repeat(np.eye(4)[None], len(handles), axis=0)
@@ -126,12 +153,13 @@ def handle_transforms(ob):
         empty = empty_in_scene(item.empty)
         if empty is None:
             continue
+        current = world_matrix(empty, depsgraph)
         if item.bind_empty != empty:
-            item.bind_matrix = empty.matrix_world.copy()
-            item.bind_empty = empty
-        current, bound = np.array(empty.matrix_world, dtype=np.float64), np.array(item.bind_matrix, dtype=np.float64)
-        if not np.array_equal(current, bound):  # an unmoved Empty stays the exact identity
-            transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ world
+            take_bind_pose(item, empty, world, current)
+        bound = np.array(item.bind_matrix, dtype=np.float64)
+        object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):
+            transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ object_bound  # unmoved: exactly I
     return transforms
 
 
@@ -162,8 +190,7 @@ def bind(ob, progress=None):
     for item in settings.handles:
         empty = empty_in_scene(item.empty)
         if empty is not None and item.bind_empty != empty:
-            item.bind_matrix = empty.matrix_world.copy()
-            item.bind_empty = empty
+            take_bind_pose(item, empty, ob.matrix_world)
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
@@ -204,15 +231,16 @@ def ensure_binding(ob):
 
 
 # ------------------------------------------------------------------------------- updating
-def update(ob, only_if_changed=False):
+def update(ob, only_if_changed=False, depsgraph=None):
     """Write the chosen stage of ob from its Empties' current transforms; return True if written.
 
     only_if_changed: skip the write when neither the stage nor any transform changed since the last
-    one (the live paths). Raises ``ValueError`` without touching the mesh when it cannot update.
+    one (the live paths); depsgraph: where to read the matrices (see ``handle_transforms``). Raises
+    ``ValueError`` without touching the mesh when it cannot update.
     """
     started = time.perf_counter()
     settings = ob.detail_deform
-    transforms = handle_transforms(ob) if settings.is_bound else None
+    transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms):
         return False
     binding = ensure_binding(ob)
@@ -331,8 +359,11 @@ def live_switched(ob, context):
         settings.live = False
 
 
-def follow_live_objects(scene):
-    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers)."""
+def follow_live_objects(scene, depsgraph=None):
+    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers).
+
+    depsgraph: the handler's; during an animation render it is the only one at the rendered frame.
+    """
     for ob in scene.objects:
         if ob.type != "MESH" or ob.mode == "EDIT":
             continue
@@ -340,7 +371,7 @@ def follow_live_objects(scene):
         if not (settings.live and settings.is_bound):
             continue
         try:
-            update(ob, only_if_changed=True)
+            update(ob, only_if_changed=True, depsgraph=depsgraph)
         except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
             print(f"Detail Deform: live update of {ob.name} stopped: {error}")
             settings.live = False

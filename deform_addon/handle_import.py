@@ -4,6 +4,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from .binding import take_bind_pose
 from .core.handle_files import read_def, read_handles, read_sel
 from .operators import new_empty
 
@@ -51,7 +52,6 @@ def import_handles(ob, path, def_path=None):
         if has_empty:
             empty = new_empty(ob, f"{ob.name} {group.name}", rest[indices])
             item.empty = empty
-            item.bind_matrix = empty.matrix_world.copy()
-            item.bind_empty = empty
+            take_bind_pose(item, empty, world)
             motion = Matrix([list(row) for row in np.asarray(transform, dtype=float)])
             empty.matrix_world = world @ motion @ world.inverted() @ empty.matrix_world

@@ -161,12 +161,12 @@ def _on_depsgraph_update(scene, depsgraph):
     if depsgraph.id_type_updated("OBJECT"):
         binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
     if any(update.is_updated_transform for update in depsgraph.updates):
-        binding.follow_live_objects(scene)
+        binding.follow_live_objects(scene, depsgraph)
 
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
-    binding.follow_live_objects(scene)
+    binding.follow_live_objects(scene, depsgraph)  # the render's depsgraph during an animation render
 
 
 @persistent

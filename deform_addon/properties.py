@@ -12,6 +12,8 @@ from bpy.props import (
     StringProperty,
 )
 
+IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+
 #: Which surface of the method the mesh shows (the course's four pictures).
 STAGE_ITEMS = [
     ("RESULT", "Result", "S': the smooth deformed surface with the details added back"),
@@ -47,6 +49,13 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
     )
     bind_empty: PointerProperty(
         name="Bound Empty", type=bpy.types.Object, description="The Empty that bind_matrix belongs to"
+    )
+    bind_object_matrix: FloatVectorProperty(
+        name="Object Bind Matrix",
+        size=(4, 4),
+        subtype="MATRIX",
+        default=IDENTITY,
+        description="The mesh object's world matrix when bind_matrix was taken (as a Hook keeps it)",
     )
 
 
