@@ -2,7 +2,7 @@
 
 import bpy
 import numpy as np
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 from mathutils import Matrix, Vector
 
 from . import binding
@@ -104,6 +104,52 @@ class OBJECT_OT_detail_deform_unbind(_StepOperator, bpy.types.Operator):
     bl_idname = "object.detail_deform_unbind"
     bl_label = "Unbind"
     step = staticmethod(binding.unbind)
+
+
+class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
+    """Bake the result of every frame into a PC2 point cache and play it with a Mesh Cache modifier"""
+
+    bl_idname = "object.detail_deform_bake"
+    bl_label = "Bake"
+
+    filepath: StringProperty(name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write")
+    frame_start: IntProperty(name="Start Frame", default=1, description="The first frame to bake")
+    frame_end: IntProperty(name="End Frame", default=250, description="The last frame to bake")
+    add_modifier: BoolProperty(
+        name="Add Mesh Cache Modifier",
+        default=True,
+        description="Play the bake with a Mesh Cache modifier (Follow Empties goes off; the mesh shows its rest)",
+    )
+    filter_glob: StringProperty(default="*.pc2", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        scene = context.scene
+        self.frame_start, self.frame_end = scene.frame_start, scene.frame_end
+        if not self.filepath:
+            self.filepath = f"//{bpy.path.clean_name(context.active_object.name)}.pc2"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        window_manager = context.window_manager
+        window_manager.progress_begin(0.0, 1.0)
+        try:
+            return self.run(context, self._bake)
+        finally:
+            window_manager.progress_end()
+
+    def _bake(self, ob):
+        path = binding.bake(
+            ob,
+            self.filepath,
+            self.frame_start,
+            self.frame_end,
+            self.add_modifier,
+            bpy.context.window_manager.progress_update,
+        )
+        frames = self.frame_end - self.frame_start + 1
+        played = " and a Mesh Cache modifier plays it (Follow Empties is off)" if self.add_modifier else ""
+        self.report({"INFO"}, f"Baked {frames} frames of {ob.name} into {path}{played}.")
 
 
 class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
@@ -220,6 +266,7 @@ CLASSES = (
     OBJECT_OT_detail_deform_reset,
     OBJECT_OT_detail_deform_apply,
     OBJECT_OT_detail_deform_unbind,
+    OBJECT_OT_detail_deform_bake,
     OBJECT_OT_detail_deform_add_handle,
     OBJECT_OT_detail_deform_add_handle_row,
     OBJECT_OT_detail_deform_remove_handle,

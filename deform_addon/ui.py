@@ -46,6 +46,7 @@ def draw_detail_deform(layout, ob):
     row.operator("object.detail_deform_update", icon="FILE_REFRESH")
     row.operator("object.detail_deform_reset", icon="LOOP_BACK")
     row.operator("object.detail_deform_apply", icon="CHECKMARK")
+    column.operator("object.detail_deform_bake", text="Bake to Point Cache", icon="FILE_CACHE")
 
     box = layout.box()
     if settings.is_bound:

@@ -3,7 +3,8 @@ undo, partial weights, seams, library data and the messages of the live paths.""
 
 import bpy
 import numpy as np
-from blender_scene import positions, two_handle_grid
+import pytest
+from blender_scene import evaluated_positions, positions, two_handle_grid
 from mathutils import Euler, Matrix
 
 
@@ -93,3 +94,62 @@ def test_animation_render_shows_every_frame_and_matches_a_still_render(empty_sce
     scene.render.filepath = str(tmp_path / "still.png")
     bpy.ops.render.render(write_still=True)
     np.testing.assert_array_equal(image_pixels(tmp_path / "still.png"), animated[3])
+
+
+# ------------------------------------------------------------------------------- 2: the bake
+def followed_frames(ob, frames):
+    """Return ``{frame: (n, 3) positions}`` that Follow Empties shows at each frame."""
+    ob.detail_deform.live = True
+    shown = {}
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        shown[frame] = positions(ob)
+    return shown
+
+
+def test_bake_writes_a_pc2_that_a_mesh_cache_modifier_plays_back(empty_scene, tmp_path, glue):
+    from deform_addon.core.point_cache import read_pc2
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {2: 0.0, 6: 1.0})
+    followed = followed_frames(ob, range(2, 7))
+    bpy.context.scene.frame_set(4)
+    path = tmp_path / "grid.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=2, frame_end=6) == {"FINISHED"}
+    assert bpy.context.scene.frame_current == 4
+
+    raw = path.read_bytes()
+    assert raw[:12] == b"POINTCACHE2\0"
+    version, n_points = np.frombuffer(raw[12:20], "<i4")
+    start, rate = np.frombuffer(raw[20:28], "<f4")
+    (n_samples,) = np.frombuffer(raw[28:32], "<i4")
+    assert (version, n_points, start, rate, n_samples) == (1, len(vertices), 2.0, 1.0, 5)
+    assert len(raw) == 32 + 5 * len(vertices) * 12
+    _header, samples = read_pc2(path)
+    for number, frame in enumerate(range(2, 7)):
+        np.testing.assert_array_equal(samples[number], followed[frame].astype(np.float32))
+
+    modifier = ob.modifiers[0]
+    assert modifier.type == "MESH_CACHE" and modifier.cache_format == "PC2" and modifier.frame_start == 2
+    assert not ob.detail_deform.live
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # the rest mesh under the cache
+    for frame in range(2, 7):
+        bpy.context.scene.frame_set(frame)
+        np.testing.assert_allclose(evaluated_positions(ob), followed[frame], atol=1e-6)
+
+
+def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {1: 0.0, 3: 1.0})
+    path = tmp_path / "grid.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=1, frame_end=3, add_modifier=False) == {
+        "FINISHED"
+    }
+    assert path.stat().st_size == 32 + 3 * len(ob.data.vertices) * 12 and not len(ob.modifiers)
+    with pytest.raises(RuntimeError, match="comes before the first"):
+        bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
+    with pytest.raises(RuntimeError, match="Cannot write the bake"):
+        bpy.ops.object.detail_deform_bake(filepath=str(tmp_path / "no" / "such.pc2"), frame_start=1, frame_end=3)
+    assert not (tmp_path / "no").exists()
