@@ -65,12 +65,31 @@ def _key(ob):
 
 
 # ------------------------------------------------------------------------ reading the object
-def check_can_deform(ob):
-    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+def check_mesh_object(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode."""
     if ob is None or ob.type != "MESH":
         raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
     if ob.mode == "EDIT":
         raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+
+
+def check_rest_fits(ob):
+    """Raise ``ValueError`` if bound ob's vertex count is not the one its rest shape was stored for.
+
+    An applied Mirror or Subdivision modifier (or deleted vertices) leaves the rest attribute with
+    values for vertices it was never taken from: writing it would put them in the wrong places.
+    """
+    settings = ob.detail_deform
+    if settings.is_bound and len(ob.data.vertices) != settings.vertex_count:
+        raise ValueError(
+            f"{ob.name} has {len(ob.data.vertices)} vertices now and had {settings.vertex_count} at Bind, "
+            "so its stored rest shape no longer fits: undo the change, or Apply to keep the current shape."
+        )
+
+
+def check_can_deform(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+    check_mesh_object(ob)
     if not len(ob.detail_deform.handles):
         raise ValueError(f"{ob.name} has no handles: add one (vertex group and Empty) first.")
 
@@ -177,6 +196,8 @@ def bind(ob, progress=None):
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
     stored_rest = mesh_data.read_rest(mesh)
+    if stored_rest is not None:
+        check_rest_fits(ob)
     rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
     triangles = mesh_data.read_triangles(mesh)
     if not len(triangles):
@@ -220,9 +241,9 @@ def ensure_binding(ob):
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
     fingerprint = mesh_data.topology_fingerprint(ob.data)
     if fingerprint != settings.topology_hash:
+        check_rest_fits(ob)
         raise ValueError(
-            f"The faces or vertex count of {ob.name} changed since it was bound "
-            f"({len(ob.data.vertices)} vertices now, {settings.vertex_count} then): "
+            f"The faces of {ob.name} changed since it was bound: "
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     binding = _bindings.get(_key(ob))
@@ -356,17 +377,27 @@ def _add_cache_modifier(ob, filepath, frame_start):
 
 
 # ---------------------------------------------------------------------- ending a binding
+#: What Reset and Unbind say when they switch Follow Empties off.
+FOLLOW_OFF = "Follow Empties is off now, so the mesh stays at its rest shape."
+
+
 def reset(ob):
-    """Write the stored rest shape S back into the mesh exactly. Raises ``ValueError`` without one."""
-    if ob is None or ob.type != "MESH":
-        raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
-    if ob.mode == "EDIT":
-        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    """Write the stored rest shape S back into the mesh exactly and switch Follow Empties off.
+
+    Returns a sentence to tell the artist (Follow Empties was on), or None. Raises ``ValueError``
+    without a stored rest, or one that no longer fits the mesh (``check_rest_fits``).
+    """
+    check_mesh_object(ob)
     rest = mesh_data.read_rest(ob.data)
     if rest is None:
         raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
+    check_rest_fits(ob)
+    settings = ob.detail_deform
+    was_following = settings.live
+    settings.live = False  # else the next frame or Empty move deforms it again
     mesh_data.write_positions(ob.data, rest)
     forget_shown(ob)
+    return FOLLOW_OFF if was_following else None
 
 
 def forget_everything_shown():
@@ -393,14 +424,18 @@ def _drop_binding(ob):
 
 
 def unbind(ob):
-    """Restore the rest shape and drop the binding; the handles, groups and Empties stay."""
-    reset(ob)
+    """Restore the rest shape and drop the binding; the handles, groups and Empties stay.
+
+    Returns what ``reset`` says, or None.
+    """
+    said = reset(ob)
     _drop_binding(ob)
+    return said
 
 
 def apply(ob):
-    """Keep the shape the mesh shows as its new rest and drop the binding."""
-    check_can_deform(ob)
+    """Keep the shape the mesh shows as its new rest and drop the binding (handle rows or not)."""
+    check_mesh_object(ob)
     if not ob.detail_deform.is_bound:
         raise ValueError(f"{ob.name} is not bound: there is nothing to apply.")
     _drop_binding(ob)

@@ -22,18 +22,19 @@ class _ObjectOperator:
         """Call ``step(ob)``; report a ValueError as an error, return the operator's result set.
 
         Warnings of a bind that the step ran on the way (a rebind after the handles changed) are
-        reported too.
+        reported too, and so is a sentence the step returns.
         """
         ob = context.active_object
         try:
-            step(ob)
+            said = step(ob)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         for warning in binding.take_warnings(ob):
             self.report({"WARNING"}, warning)
-        if done_message:
-            self.report({"INFO"}, done_message)
+        for sentence in (said, done_message):
+            if isinstance(sentence, str):
+                self.report({"INFO"}, sentence)
         return {"FINISHED"}
 
 

@@ -8,6 +8,11 @@ from blender_scene import evaluated_positions, positions, two_handle_grid
 from mathutils import Euler, Matrix
 
 
+def move(empty, dz):
+    empty.location.z += dz
+    bpy.context.view_layer.update()
+
+
 def keyframed_lift(empty, frames_and_lifts):
     """Keyframe the Empty's z at ``{frame: lift above where it is now}`` (two keys: half-way in the middle)."""
     start = empty.location.z
@@ -153,3 +158,60 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
     with pytest.raises(RuntimeError, match="Cannot write the bake"):
         bpy.ops.object.detail_deform_bake(filepath=str(tmp_path / "no" / "such.pc2"), frame_start=1, frame_end=3)
     assert not (tmp_path / "no").exists()
+
+
+# --------------------------------------------------- 6, 14, 12: reset, apply, topology changes
+def test_reset_and_unbind_switch_following_off_and_say_so(empty_scene, capfd):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.live = True
+    move(empty, 0.4)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    assert not ob.detail_deform.live and ob.detail_deform.is_bound
+    assert "Follow Empties is off now" in capfd.readouterr().out
+    move(empty, 0.2)
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # stays at rest
+
+    ob.detail_deform.live = True
+    move(empty, 0.2)
+    assert not np.allclose(positions(ob), vertices, atol=1e-3)
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
+    assert not ob.detail_deform.live and not ob.detail_deform.is_bound
+    assert "Follow Empties is off now" in capfd.readouterr().out
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_apply_without_handle_rows_keeps_the_shape_and_drops_the_binding(empty_scene, glue):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    ob.detail_deform.handles.clear()
+    assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}
+    assert not ob.detail_deform.is_bound and glue.mesh_data.read_rest(ob.data) is None
+    np.testing.assert_array_equal(positions(ob), shown)
+
+
+@pytest.mark.parametrize("kind", ["SUBSURF", "MIRROR"])
+def test_an_applied_topology_modifier_refuses_reset_unbind_and_bind(empty_scene, kind):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    bpy.ops.object.detail_deform_update()
+    modifier = ob.modifiers.new("Topology", kind)
+    bpy.ops.object.modifier_apply(modifier=modifier.name)
+    assert len(ob.data.vertices) != 441
+    shown = positions(ob)
+    for operator in (
+        bpy.ops.object.detail_deform_reset,
+        bpy.ops.object.detail_deform_unbind,
+        bpy.ops.object.detail_deform_update,
+        bpy.ops.object.detail_deform_bind,
+    ):
+        with pytest.raises(RuntimeError, match="stored rest shape no longer fits"):
+            operator()
+        np.testing.assert_array_equal(positions(ob), shown)
+    assert ob.detail_deform.is_bound
+    assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}  # the way out: keep the shape
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}

@@ -104,7 +104,7 @@ def test_no_usable_handle_refuses_and_leaves_the_object_as_it_was(empty_scene, g
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
 
 
-def test_topology_change_refuses_update_and_reset_still_restores(empty_scene):
+def test_face_change_refuses_update_and_reset_still_restores(empty_scene):
     import bmesh  # importable only once bpy is
 
     ob, empty, vertices = two_handle_grid()
@@ -114,15 +114,14 @@ def test_topology_change_refuses_update_and_reset_still_restores(empty_scene):
     bpy.ops.object.detail_deform_update()
     edit = bmesh.new()
     edit.from_mesh(ob.data)
-    edit.verts.ensure_lookup_table()
-    edit.verts.remove(edit.verts[len(edit.verts) // 2])
+    edit.faces.ensure_lookup_table()
+    edit.faces.remove(edit.faces[len(edit.faces) // 2])  # the vertex count stays
     edit.to_mesh(ob.data)
     edit.free()
-    with pytest.raises(RuntimeError, match="changed since it was bound"):
+    with pytest.raises(RuntimeError, match="faces of Grid changed since it was bound"):
         bpy.ops.object.detail_deform_update()
     assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
-    kept = np.delete(vertices, len(vertices) // 2, axis=0)
-    np.testing.assert_array_equal(positions(ob), kept.astype(np.float32))
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # the new mesh binds
 
 
