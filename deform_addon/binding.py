@@ -87,6 +87,14 @@ def check_rest_fits(ob):
         )
 
 
+def other_bound_users(ob):
+    """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest)."""
+    mesh = ob.data
+    if mesh.users < 2:
+        return []
+    return [other for other in bpy.data.objects if other.data == mesh and other != ob and other.detail_deform.is_bound]
+
+
 def check_can_deform(ob):
     """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
     check_mesh_object(ob)
@@ -193,6 +201,12 @@ def bind(ob, progress=None):
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
     """
     check_can_deform(ob)
+    sharing = other_bound_users(ob)
+    if sharing:
+        raise ValueError(
+            f"{ob.name} shares its mesh with {sharing[0].name}, which is bound to it: make the mesh single-user "
+            "(Object > Relation > Make Single User > Object & Data) or unbind the other object first."
+        )
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
     stored_rest = mesh_data.read_rest(mesh)
@@ -414,9 +428,11 @@ def forget_shown(ob):
 
 
 def _drop_binding(ob):
+    """Drop ob's binding; the mesh's rest shape goes too unless another bound object shares the mesh."""
     settings = ob.detail_deform
     _bindings.pop(_key(ob), None)
-    mesh_data.drop_rest(ob.data)
+    if not other_bound_users(ob):
+        mesh_data.drop_rest(ob.data)
     settings.is_bound = False
     settings.live = False
     for item in settings.handles:
@@ -426,8 +442,14 @@ def _drop_binding(ob):
 def unbind(ob):
     """Restore the rest shape and drop the binding; the handles, groups and Empties stay.
 
-    Returns what ``reset`` says, or None.
+    Returns what ``reset`` says, or None. When another bound object shares the mesh, only ob's
+    binding goes: the mesh and its rest shape stay as they are for the other one.
     """
+    sharing = other_bound_users(ob)
+    if sharing:
+        check_mesh_object(ob)
+        _drop_binding(ob)
+        return f"The mesh and its rest shape stay as they are: {sharing[0].name} is bound to the same mesh."
     said = reset(ob)
     _drop_binding(ob)
     return said

@@ -4,7 +4,7 @@ undo, partial weights, seams, library data and the messages of the live paths.""
 import bpy
 import numpy as np
 import pytest
-from blender_scene import evaluated_positions, positions, two_handle_grid
+from blender_scene import activate, evaluated_positions, positions, two_handle_grid
 from mathutils import Euler, Matrix
 
 
@@ -215,3 +215,34 @@ def test_an_applied_topology_modifier_refuses_reset_unbind_and_bind(empty_scene,
     assert ob.detail_deform.is_bound
     assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}  # the way out: keep the shape
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+
+
+# ------------------------------------------------------------------ 5: a mesh shared by objects
+def test_a_linked_duplicate_never_takes_the_rest_shape_away(empty_scene, glue):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    twin = ob.copy()  # what Alt+D makes: the same mesh, the settings copied (bound too)
+    bpy.context.scene.collection.objects.link(twin)
+    twin.location.x += 3.0
+    activate(twin)
+    for operator in (bpy.ops.object.detail_deform_update, bpy.ops.object.detail_deform_bind):
+        with pytest.raises(RuntimeError, match="shares its mesh with Grid, which is bound"):
+            operator()
+    move(empty, 0.3)
+    activate(ob)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    activate(twin)
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}  # only the twin's binding goes
+    assert not twin.detail_deform.is_bound
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+    np.testing.assert_array_equal(positions(ob), shown)
+    with pytest.raises(RuntimeError, match="shares its mesh"):
+        bpy.ops.object.detail_deform_bind()
+    activate(ob)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
+    activate(twin)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # now the twin binds the rest
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
