@@ -186,6 +186,8 @@ def handle_transforms(ob, depsgraph=None):
             take_bind_pose(item, empty, world, current)
         bound = np.array(item.bind_matrix, dtype=np.float64)
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        if not object_bound.any():  # bound before the object's matrix was kept: it is the one now
+            item.bind_object_matrix, object_bound = _as_blender_matrix(world), world
         if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):
             transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ object_bound  # unmoved: exactly I
     return transforms
@@ -209,6 +211,7 @@ def bind(ob, progress=None):
         )
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
+    follow_space_change(ob)
     stored_rest = mesh_data.read_rest(mesh)
     if stored_rest is not None:
         check_rest_fits(ob)
@@ -240,6 +243,7 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
+    _remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 
 
@@ -266,6 +270,54 @@ def ensure_binding(ob):
     return binding
 
 
+# ------------------------------------------------------------------------- the mesh's space
+def _remember_space(ob, positions, choose_probes=False):
+    """Note the object's world matrix and where six probe vertices are in the ``(n, 3)`` positions written."""
+    settings = ob.detail_deform
+    if choose_probes:
+        rest = mesh_data.read_rest(ob.data)
+        rest = positions if rest is None else rest
+        settings.probe_indices = [int(i) for i in np.concatenate([rest.argmin(axis=0), rest.argmax(axis=0)])]
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = np.asarray(positions, dtype=np.float64)[list(settings.probe_indices)].ravel().tolist()
+    settings.has_written = True
+
+
+def follow_space_change(ob):
+    """Carry the rest shape into the mesh's new space if Apply Scale, Rotation or Set Origin changed it.
+
+    Those change the object's matrix W and move every vertex by ``D = W^-1 @ W_then`` (the world shape
+    stays); a moved object changes W alone. Seen on six probe vertices since the last write, a
+    change of space transforms the stored rest by D, the handles' object bind matrices by D^-1 (so
+    every world position at rest stays), and rebinds on the next use. Returns True if it did.
+    """
+    settings = ob.detail_deform
+    if not (settings.is_bound and settings.has_written) or len(ob.data.vertices) != settings.vertex_count:
+        return False
+    world, then = np.array(ob.matrix_world, dtype=np.float64), np.array(settings.written_matrix, dtype=np.float64)
+    if np.array_equal(world, then):
+        return False
+    probe_then = np.array(settings.written_probe, dtype=np.float64).reshape(-1, 3)
+    probe_now = mesh_data.read_positions(ob.data)[list(settings.probe_indices)].astype(np.float64)
+    change = np.linalg.inv(world) @ then
+    expected = probe_then @ change[:3, :3].T + change[:3, 3]
+    tolerance = 1e-5 * max(1.0, float(np.abs(expected).max()))
+    moved_vertices = np.abs(probe_now - probe_then).max() > tolerance
+    if not (moved_vertices and np.abs(probe_now - expected).max() <= tolerance):
+        return False  # the object moved (or the mesh was edited): its space is the same
+    rest = mesh_data.read_rest(ob.data).astype(np.float64)
+    mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3])
+    undo_change = np.linalg.inv(change)
+    for item in settings.handles:
+        object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        object_bound = object_bound if object_bound.any() else then  # not taken yet: the one before
+        item.bind_object_matrix = _as_blender_matrix(object_bound @ undo_change)
+    _bindings.pop(_key(ob), None)
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = probe_now.ravel().tolist()
+    return True
+
+
 # ------------------------------------------------------------------------------- updating
 def update(ob, only_if_changed=False, depsgraph=None):
     """Write the chosen stage of ob from its Empties' current transforms; return True if written.
@@ -276,6 +328,7 @@ def update(ob, only_if_changed=False, depsgraph=None):
     """
     started = time.perf_counter()
     settings = ob.detail_deform
+    follow_space_change(ob)
     transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms):
         return False
@@ -285,6 +338,7 @@ def update(ob, only_if_changed=False, depsgraph=None):
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     mesh_data.write_positions(ob.data, positions)
+    _remember_space(ob, positions)
     binding.shown = (stage, transforms)
     settings.update_time = time.perf_counter() - started
     return True
@@ -406,10 +460,14 @@ def reset(ob):
     if rest is None:
         raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
     check_rest_fits(ob)
+    if follow_space_change(ob):
+        rest = mesh_data.read_rest(ob.data)
     settings = ob.detail_deform
     was_following = settings.live
     settings.live = False  # else the next frame or Empty move deforms it again
     mesh_data.write_positions(ob.data, rest)
+    if settings.is_bound:
+        _remember_space(ob, rest)
     forget_shown(ob)
     return FOLLOW_OFF if was_following else None
 

@@ -8,6 +8,7 @@ from bpy.props import (
     FloatProperty,
     FloatVectorProperty,
     IntProperty,
+    IntVectorProperty,
     PointerProperty,
     StringProperty,
 )
@@ -54,8 +55,8 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
         name="Object Bind Matrix",
         size=(4, 4),
         subtype="MATRIX",
-        default=IDENTITY,
-        description="The mesh object's world matrix when bind_matrix was taken (as a Hook keeps it)",
+        description="The mesh object's world matrix when bind_matrix was taken (as a Hook keeps it); "
+        "all zero: not taken yet (files from before it was kept), taken on first use",
     )
 
 
@@ -77,6 +78,12 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
     handle_count: IntProperty(name="Handles", description="Handles at bind")
     handle_signature: StringProperty(description="Vertex groups of the handles at bind")
+    written_matrix: FloatVectorProperty(
+        size=(4, 4), subtype="MATRIX", default=IDENTITY, description="The object's world matrix at the last write"
+    )
+    probe_indices: IntVectorProperty(size=6, description="Six extreme rest vertices that show a change of space")
+    written_probe: FloatVectorProperty(size=18, description="The probe vertices' positions at the last write")
+    has_written: BoolProperty(default=False, description="written_matrix and written_probe are set")
     bind_time: FloatProperty(name="Bind Time", unit="TIME_ABSOLUTE", precision=3)
     update_time: FloatProperty(name="Update Time", unit="TIME_ABSOLUTE", precision=4)
 

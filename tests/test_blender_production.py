@@ -246,3 +246,55 @@ def test_a_linked_duplicate_never_takes_the_rest_shape_away(empty_scene, glue):
     activate(twin)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # now the twin binds the rest
     np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+# --------------------------------------------------- 4: Apply Scale / Rotation, Set Origin
+def world_positions(ob):
+    world = np.array(ob.matrix_world)
+    return positions(ob) @ world[:3, :3].T + world[:3, 3]
+
+
+def posed_transformed_grid(scale):
+    ob, empty, vertices = two_handle_grid()
+    ob.matrix_world = Matrix.Translation((0.5, -1.0, 0.2)) @ Euler((0.3, 0.2, 0.9)).to_matrix().to_4x4()
+    ob.scale = scale
+    bpy.context.view_layer.update()
+    empty.location = ob.matrix_world @ Matrix.Translation(vertices[tip_of(vertices)].mean(axis=0)).translation
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.4
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    return ob, empty, vertices
+
+
+@pytest.mark.parametrize("change", ["scale_and_rotation", "origin"])
+def test_applied_transforms_carry_the_rest_along(empty_scene, glue, change):
+    ob, empty, vertices = posed_transformed_grid((2.0, 2.0, 2.0))
+    shown, world_rest = world_positions(ob), np.array(ob.matrix_world)
+    world_rest = vertices @ world_rest[:3, :3].T + world_rest[:3, 3]
+    if change == "origin":
+        bpy.context.scene.cursor.location = (3.0, 1.0, -2.0)
+        bpy.ops.object.origin_set(type="ORIGIN_CURSOR")
+    else:
+        bpy.ops.object.transform_apply(location=False, rotation=True, scale=True)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), shown, atol=1e-4)  # no jump
+    empty.location.z -= 0.4
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-4)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-4)
+
+
+def test_reset_after_an_uneven_apply_scale_writes_the_rest_in_place(empty_scene):
+    ob, empty, vertices = posed_transformed_grid((1.0, 2.5, 0.5))
+    world = np.array(ob.matrix_world)
+    world_rest = vertices @ world[:3, :3].T + world[:3, 3]
+    world_tip = world_positions(ob)[tip_of(vertices)]
+    bpy.ops.object.transform_apply(location=True, rotation=True, scale=True)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # rebinds in the new space, pose kept
+    np.testing.assert_allclose(world_positions(ob)[tip_of(vertices)], world_tip, atol=1e-5)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-5)
