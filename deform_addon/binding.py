@@ -16,6 +16,7 @@ from mathutils import Matrix
 from . import mesh_data
 from .core import Deformer
 from .core.point_cache import PC2Writer
+from .core.seams import weld
 
 #: The core's name of each stage the panel offers.
 CORE_STAGE = {"RESULT": "result", "REST": "rest", "SMOOTH": "smooth", "SMOOTH_DEFORMED": "smooth-deformed"}
@@ -25,13 +26,15 @@ class Binding:
     """The in-memory state of one bound object: its deformer and what it last wrote.
 
     deformer: the core ``Deformer`` (double-precision moves: in single precision, thin parts of B lose
-    their frames to rounding); fingerprint, signature: the topology and the
-    handle groups it was built for; shown: (stage, ``(H, 4, 4)`` transforms) last written, or None;
-    unreported_warnings: what the bind found that no operator has told the artist yet.
+    their frames to rounding); fingerprint, signature: the topology and the handle groups it was
+    built for; layout: the welded mesh and its handles (``Layout``); shown: (stage, ``(H, 4, 4)``
+    transforms) last written, or None; unreported_warnings: what the bind found that no operator
+    has told the artist yet.
     """
 
-    def __init__(self, deformer, fingerprint, signature, warnings):
+    def __init__(self, deformer, fingerprint, signature, warnings, layout):
         self.deformer = deformer
+        self.layout = layout
         self.fingerprint = fingerprint
         self.signature = signature
         self.unreported_warnings = list(warnings)
@@ -111,12 +114,10 @@ def handle_signature(ob):
     )
 
 
-def handle_ids(ob):
-    """Return ``((n,) int handle ids, [problem sentences])`` from the handles' vertex groups.
+def handle_weights(ob):
+    """Return ``((H, n) float32 weights of the handles' vertex groups, [problem sentences])``.
 
-    A vertex belongs to the handle whose group gives it the largest weight above 0 (ties: the first
-    handle in the list); -1 means free. A handle without a usable group gets no vertex, and a
-    problem sentence says so.
+    A handle without a usable group gets a row of zeros, and a problem sentence says so.
     """
     handles = ob.detail_deform.handles
     weights = mesh_data.group_weights(ob, [item.vertex_group for item in handles])
@@ -128,8 +129,56 @@ def handle_ids(ob):
             problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' does not exist.")
         elif not (row > 0).any():
             problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' has no vertex.")
-    ids = np.where(weights.max(axis=0) > 0, np.argmax(weights, axis=0), -1)
-    return ids, problems
+    return weights, problems
+
+
+#: Vertices closer than this fraction of the bounding box diagonal are one vertex to the deformer.
+WELD_TOLERANCE = 1e-6
+
+
+class Layout:
+    """What the deformer is built on: the mesh with split seams welded, and the handles of its vertices.
+
+    A vertex belongs to the handle whose group gives it the largest weight (ties: the first handle).
+    Weight 1 makes it a hard constraint of that handle; a largest weight w in (0, 1) leaves it free in
+    the solve and blends its result r into ``w * T_h [rest; 1] + (1 - w) * r`` (``blend_into``).
+
+    rest: ``(n, 3)`` the rest shape as stored; vertices, triangles: the welded mesh, ``(k, 3)``;
+    to_welded: ``(n,)`` int, the welded vertex of each vertex, or None when nothing was merged;
+    merged: how many vertices were merged into another; ids: ``(k,)`` int, -1 free or the handle;
+    blended: ``(p,)`` welded vertices with a partial weight, with their handles and weights.
+    """
+
+    def __init__(self, rest, triangles, weights):
+        diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
+        self.rest = rest
+        self.vertices, self.triangles, to_welded = weld(rest, triangles, WELD_TOLERANCE * diagonal)
+        self.merged = len(rest) - len(self.vertices)
+        self.to_welded = to_welded if self.merged else None
+        if self.merged:
+            welded = np.zeros((len(weights), len(self.vertices)), dtype=weights.dtype)
+            for row, welded_row in zip(weights, welded, strict=True):
+                np.maximum.at(welded_row, to_welded, row)  # a merged vertex has its members' largest weight
+            weights = welded
+        largest, owner = weights.max(axis=0), np.argmax(weights, axis=0)
+        hard = largest >= 1.0
+        self.ids = np.where(hard, owner, -1)
+        self.blended = np.flatnonzero((largest > 0) & ~hard)
+        self.blend_handles = owner[self.blended]
+        self.blend_weights = largest[self.blended].astype(np.float64)[:, None]
+
+    def blend_into(self, positions, welded_rest, transforms):
+        """Blend the partially weighted vertices of ``(k, 3)`` positions in place (see the class)."""
+        if not len(self.blended):
+            return
+        motion = transforms[self.blend_handles]
+        targets = np.einsum("pij,pj->pi", motion[:, :3, :3], welded_rest[self.blended]) + motion[:, :3, 3]
+        w = self.blend_weights
+        positions[self.blended] = w * targets + (1.0 - w) * positions[self.blended]
+
+    def unweld(self, positions):
+        """Return ``(k, 3)`` welded positions as ``(n, 3)``: a merged vertex lands where its weld does."""
+        return positions if self.to_welded is None else positions[self.to_welded]
 
 
 def empty_in_scene(empty):
@@ -219,10 +268,11 @@ def bind(ob, progress=None):
     triangles = mesh_data.read_triangles(mesh)
     if not len(triangles):
         raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
-    ids, problems = handle_ids(ob)
-    if ids.max() < 0:
-        raise ValueError(f"No handle of {ob.name} has any vertex: assign vertices to the handles' vertex groups.")
-    deformer = Deformer(rest, triangles, ids, progress, n_handles=len(settings.handles))
+    weights, problems = handle_weights(ob)
+    layout = Layout(rest, triangles, weights)
+    if layout.ids.max() < 0:
+        raise ValueError(f"No handle of {ob.name} has a vertex of weight 1: assign vertices to the handles' groups.")
+    deformer = Deformer(layout.vertices, layout.triangles, layout.ids, progress, n_handles=len(settings.handles))
 
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
@@ -233,7 +283,7 @@ def bind(ob, progress=None):
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
-    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings)
+    binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings, layout)
     forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
@@ -359,10 +409,16 @@ def _shows(ob, transforms):
 
 def _stage_positions(binding, stage, transforms):
     """Return the ``(n, 3)`` positions of one panel stage for ``(H, 4, 4)`` transforms."""
-    deformer = binding.deformer
+    deformer, layout = binding.deformer, binding.layout
+    unmoved = stage == "RESULT" and layout.to_welded is not None and (transforms == np.eye(4)).all()
+    if stage == "REST" or unmoved:
+        return layout.rest  # exactly, also where seams were welded
     if stage == "RESULT":
-        return deformer.deform(transforms, out=binding.buffer)
-    return deformer.stage(CORE_STAGE[stage], transforms)
+        positions = deformer.deform(transforms, out=binding.buffer)
+        layout.blend_into(positions, deformer.rest, transforms)
+    else:
+        positions = deformer.stage(CORE_STAGE[stage], transforms)
+    return layout.unweld(positions)
 
 
 def take_warnings(ob):

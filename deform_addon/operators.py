@@ -64,13 +64,13 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
         if result != {"FINISHED"}:
             return result
         settings = context.active_object.detail_deform
-        counts = f"{settings.vertex_count} vertices and {settings.handle_count} handles"
+        merged = f" ({self._merged} merged with another at the same place)" if self._merged else ""
+        counts = f"{settings.vertex_count} vertices{merged} and {settings.handle_count} handles"
         self.report({"INFO"}, f"Bound {counts} in {settings.bind_time:.2f} s.")
         return {"FINISHED"}
 
-    @staticmethod
-    def _bind_and_show(ob):
-        binding.bind(ob, progress=bpy.context.window_manager.progress_update)
+    def _bind_and_show(self, ob):
+        self._merged = binding.bind(ob, progress=bpy.context.window_manager.progress_update).layout.merged
         binding.update(ob)
 
 

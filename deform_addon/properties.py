@@ -39,7 +39,11 @@ def _toggle_live(settings, context):
 class DetailDeformHandle(bpy.types.PropertyGroup):
     """One handle: the vertices of a vertex group, moved by an Empty (no Empty: a fixed anchor)."""
 
-    vertex_group: StringProperty(name="Vertex Group", description="The vertices this handle moves")
+    vertex_group: StringProperty(
+        name="Vertex Group",
+        description="The vertices this handle moves: weight 1 follows the Empty exactly; a weight w below 1 "
+        "gives w of the Empty's motion and 1 - w of the free deformation",
+    )
     empty: PointerProperty(
         name="Empty",
         type=bpy.types.Object,

@@ -298,3 +298,48 @@ def test_reset_after_an_uneven_apply_scale_writes_the_rest_in_place(empty_scene)
     np.testing.assert_allclose(world_positions(ob)[tip_of(vertices)], world_tip, atol=1e-5)
     assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
     np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-5)
+
+
+# ------------------------------------------------------------------------- 9: partial weights
+def test_a_partial_weight_blends_the_handle_motion_with_the_free_result(empty_scene, glue):
+    from deform_addon.core import Deformer
+
+    ob, empty, vertices = two_handle_grid()
+    column = np.flatnonzero(np.isclose(vertices[:, 0], 0.6))
+    ob.vertex_groups["tip"].add(column.tolist(), 0.25, "REPLACE")
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.5)
+    bpy.ops.object.detail_deform_update()
+
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 0] < -0.7], ids[tip_of(vertices)] = 0, 1  # the column is free in the solve
+    lift = np.eye(4)
+    lift[2, 3] = 0.5
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    rest = vertices.astype(np.float32).astype(np.float64)
+    free_result = Deformer(rest, triangles, ids).deform(np.stack([np.eye(4), lift]))
+    expected = free_result.copy()
+    expected[column] = 0.25 * (rest[column] + [0, 0, 0.5]) + 0.75 * free_result[column]
+    np.testing.assert_allclose(positions(ob), expected, atol=1e-5)
+    assert np.abs(expected[column] - free_result[column]).max() > 1e-3  # the blend shows
+
+
+# ------------------------------------------------------------------------------ 10: seams
+def test_a_split_seam_is_welded_and_stays_closed(empty_scene, capfd):
+    from blender_scene import add_handle, mesh_object
+    from test_core_seams import split_strip
+
+    vertices, triangles, seam, copies = split_strip()
+    ob = mesh_object("Split", vertices, triangles)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert f"({len(copies)} merged with another at the same place)" in capfd.readouterr().out
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # binding moves nothing
+    move(empty, 0.5)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    np.testing.assert_array_equal(shown[seam], shown[copies])
+    assert shown[seam, 2].min() > 0.1
+    np.testing.assert_allclose(shown[vertices[:, 0] > 0.7, 2], 0.5, atol=1e-5)
