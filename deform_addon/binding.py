@@ -242,6 +242,34 @@ def handle_transforms(ob, depsgraph=None):
     return transforms
 
 
+def pose_new_handle(ob, item, empty, indices):
+    """Give a handle added on a posed, bound ob the bind pose that keeps its region where it shows.
+
+    indices: the region's vertices. The rigid motion that best maps their stored rest onto where
+    they are shown (least squares) becomes the handle's motion with the Empty where it is now, so
+    the next update neither snaps the region back to rest nor leaves the Empty away from it.
+    Does nothing on an unbound object or one whose rest no longer fits.
+    """
+    rest = mesh_data.read_rest(ob.data)
+    if not ob.detail_deform.is_bound or rest is None or len(rest) != ob.detail_deform.vertex_count:
+        return
+    motion = rigid_fit(rest[indices].astype(np.float64), mesh_data.read_positions(ob.data)[indices].astype(np.float64))
+    world = world_matrix(ob)
+    empty_world = world @ np.linalg.inv(motion) @ np.linalg.inv(world) @ world_matrix(empty)
+    take_bind_pose(item, empty, world, empty_world)
+
+
+def rigid_fit(source, target):
+    """Return the ``(4, 4)`` rotation and translation that best map ``(k, 3)`` source onto target points."""
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    u, _s, vt = np.linalg.svd((source - source_mean).T @ (target - target_mean))
+    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
+    motion = np.eye(4)
+    motion[:3, :3] = vt.T @ flip @ u.T
+    motion[:3, 3] = target_mean - motion[:3, :3] @ source_mean
+    return motion
+
+
 # ------------------------------------------------------------------------------- binding
 def bind(ob, progress=None):
     """Bind ob: keep (or store) its rest shape S, factor the system, take the Empties' bind matrices.

@@ -184,6 +184,7 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
             empty = new_empty(ob, f"{ob.name} {group.name}", chosen)
             item = ob.detail_deform.handles.add()
             item.vertex_group, item.empty = group.name, empty
+            binding.pose_new_handle(ob, item, empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")

@@ -343,3 +343,28 @@ def test_a_split_seam_is_welded_and_stays_closed(empty_scene, capfd):
     np.testing.assert_array_equal(shown[seam], shown[copies])
     assert shown[seam, 2].min() > 0.1
     np.testing.assert_allclose(shown[vertices[:, 0] > 0.7, 2], 0.5, atol=1e-5)
+
+
+# ------------------------------------------------------------ 7: Add Handle on a posed mesh
+def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_scene, glue):
+    import bmesh  # importable only once bpy is
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.rotation_euler.y = -0.3
+    move(empty, 0.4)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    column = np.flatnonzero(np.isclose(vertices[:, 0], 0.4) | np.isclose(vertices[:, 0], 0.5))
+    bpy.ops.object.mode_set(mode="EDIT")
+    edit = bmesh.from_edit_mesh(ob.data)
+    for vertex in edit.verts:
+        vertex.select_set(vertex.index in set(column.tolist()))
+    bmesh.update_edit_mesh(ob.data)
+    assert bpy.ops.object.detail_deform_add_handle() == {"FINISHED"}
+    bpy.ops.object.mode_set(mode="OBJECT")
+    new_empty = ob.detail_deform.handles[-1].empty
+    np.testing.assert_allclose(new_empty.matrix_world.translation, shown[column].mean(axis=0), atol=1e-5)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebinds with the new handle
+    assert np.abs(positions(ob)[column] - shown[column]).max() < 0.02  # not snapped back (0.2 and more)
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
