@@ -38,6 +38,18 @@ def activate(ob):
     bpy.context.view_layer.objects.active = ob
 
 
+def select_in_edit_mode(ob, indices):
+    """Enter Edit Mode on ob with exactly the vertices ``indices`` selected."""
+    import bmesh  # importable only once bpy is
+
+    bpy.ops.object.mode_set(mode="EDIT")
+    edit = bmesh.from_edit_mesh(ob.data)
+    chosen = {int(i) for i in indices}
+    for vertex in edit.verts:
+        vertex.select_set(vertex.index in chosen)
+    bmesh.update_edit_mesh(ob.data)
+
+
 def add_handle(ob, name, indices, with_empty=True):
     """Add a vertex group of weight 1 on ``indices`` and a handle item; return the Empty (or None).
 

@@ -4,7 +4,7 @@ undo, partial weights, seams, library data and the messages of the live paths.""
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, evaluated_positions, positions, two_handle_grid
+from blender_scene import activate, evaluated_positions, positions, select_in_edit_mode, two_handle_grid
 from mathutils import Euler, Matrix
 
 
@@ -347,8 +347,6 @@ def test_a_split_seam_is_welded_and_stays_closed(empty_scene, capfd):
 
 # ------------------------------------------------------------ 7: Add Handle on a posed mesh
 def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_scene, glue):
-    import bmesh  # importable only once bpy is
-
     ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
     empty.rotation_euler.y = -0.3
@@ -356,11 +354,7 @@ def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_sc
     bpy.ops.object.detail_deform_update()
     shown = positions(ob)
     column = np.flatnonzero(np.isclose(vertices[:, 0], 0.4) | np.isclose(vertices[:, 0], 0.5))
-    bpy.ops.object.mode_set(mode="EDIT")
-    edit = bmesh.from_edit_mesh(ob.data)
-    for vertex in edit.verts:
-        vertex.select_set(vertex.index in set(column.tolist()))
-    bmesh.update_edit_mesh(ob.data)
+    select_in_edit_mode(ob, column)
     assert bpy.ops.object.detail_deform_add_handle() == {"FINISHED"}
     bpy.ops.object.mode_set(mode="OBJECT")
     new_empty = ob.detail_deform.handles[-1].empty

@@ -3,7 +3,7 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import evaluated_positions, grid, mesh_object, positions, two_handle_grid
+from blender_scene import evaluated_positions, grid, mesh_object, positions, select_in_edit_mode, two_handle_grid
 from mathutils import Matrix
 
 from deform_addon.core import Deformer
@@ -113,16 +113,10 @@ def test_rebind_keeps_the_pose_and_the_rest(bent_grid, glue):
 
 
 def test_add_handle_from_edit_mode_selection(empty_scene):
-    import bmesh  # importable only once bpy is
-
     vertices, quads = grid()
     ob = mesh_object("Grid", vertices, quads)
     chosen = np.flatnonzero(vertices[:, 0] > 0.7)
-    bpy.ops.object.mode_set(mode="EDIT")
-    edit = bmesh.from_edit_mesh(ob.data)
-    for vertex in edit.verts:
-        vertex.select_set(vertex.index in set(chosen.tolist()))
-    bmesh.update_edit_mesh(ob.data)
+    select_in_edit_mode(ob, chosen)
     assert bpy.ops.object.detail_deform_add_handle() == {"FINISHED"}
     assert ob.mode == "EDIT"
     bpy.ops.object.mode_set(mode="OBJECT")
