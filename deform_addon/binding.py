@@ -8,6 +8,7 @@ their bind matrices.
 """
 
 import time
+import uuid
 
 import bpy
 import numpy as np
@@ -40,6 +41,7 @@ class Binding:
         self.unreported_warnings = list(warnings)
         self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
         self.shown = None
+        self.stamp = None
 
 
 _bindings = {}
@@ -312,6 +314,7 @@ def bind(ob, progress=None):
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
     binding = Binding(deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), warnings, layout)
+    binding.stamp = settings.bind_stamp = uuid.uuid4().hex
     forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
@@ -343,9 +346,17 @@ def ensure_binding(ob):
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     binding = _bindings.get(_key(ob))
-    if binding is None or binding.fingerprint != fingerprint or binding.signature != handle_signature(ob):
+    if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
         binding = bind(ob)
     return binding
+
+
+def _matches_the_data(binding, ob):
+    """Return True if the in-memory binding was built from ob's data as it is (groups and last bind).
+
+    Undo and redo restore the data of their state, the bind stamp too, but not what is in memory.
+    """
+    return binding.stamp == ob.detail_deform.bind_stamp and binding.signature == handle_signature(ob)
 
 
 # ------------------------------------------------------------------------- the mesh's space
@@ -430,6 +441,8 @@ def _shows(ob, transforms):
     """
     binding = _bindings.get(_key(ob))
     if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
+        return False
+    if binding.stamp != ob.detail_deform.bind_stamp:  # undone or redone since
         return False
     shown_stage, shown_transforms = binding.shown
     return shown_stage == ob.detail_deform.stage and np.array_equal(shown_transforms, transforms)

@@ -362,3 +362,46 @@ def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_sc
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebinds with the new handle
     assert np.abs(positions(ob)[column] - shown[column]).max() < 0.02  # not snapped back (0.2 and more)
     np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+# ------------------------------------------------------------------------ 8: undo and redo
+def test_undo_and_redo_of_a_group_change_and_bind_rebuild_the_binding(empty_scene):
+    from deform_addon.core import Deformer
+
+    ob, _empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    bpy.ops.ed.undo_push(message="Bind")
+    added = np.flatnonzero(np.isclose(vertices[:, 0], 0.6) | np.isclose(vertices[:, 0], 0.7))
+    ob.vertex_groups["tip"].add(added.tolist(), 1.0, "REPLACE")
+    bpy.ops.object.detail_deform_bind()
+    bpy.ops.ed.undo_push(message="Bigger tip and Bind")
+
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    rest = vertices.astype(np.float32).astype(np.float64)
+    lift = np.eye(4)
+    lift[2, 3] = 0.5
+
+    def expected(tip):
+        ids = np.full(len(vertices), -1)
+        ids[vertices[:, 0] < -0.7], ids[tip] = 0, 1
+        return Deformer(rest, triangles, ids).deform(np.stack([np.eye(4), lift]))
+
+    def lifted_result():
+        ob = bpy.data.objects["Grid"]  # undo replaced the Python objects
+        activate(ob)
+        empty = bpy.data.objects["tip empty"]
+        empty.location.z += 0.5
+        bpy.context.view_layer.update()
+        assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+        shown = positions(ob)
+        empty.location.z -= 0.5
+        bpy.context.view_layer.update()
+        return shown
+
+    bpy.ops.ed.undo()
+    np.testing.assert_allclose(lifted_result(), expected(tip_of(vertices)), atol=1e-5)
+    bpy.ops.ed.redo()
+    bigger = tip_of(vertices)
+    bigger[added] = True
+    np.testing.assert_allclose(lifted_result(), expected(bigger), atol=1e-5)
