@@ -71,11 +71,18 @@ def _key(ob):
 
 # ------------------------------------------------------------------------ reading the object
 def check_mesh_object(ob):
-    """Raise ``ValueError`` unless ob is a mesh object in Object Mode."""
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode whose mesh can be written."""
     if ob is None or ob.type != "MESH":
         raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
     if ob.mode == "EDIT":
         raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    if not (ob.is_editable and ob.data.is_editable):
+        library = ob.data.library or ob.library
+        where = f"the library {library.filepath}" if library is not None else "a library"
+        raise ValueError(
+            f"The mesh of {ob.name} comes from {where} and cannot be changed here: make it local "
+            "(Object > Relation > Make Local > Selected Objects and Data) to deform it."
+        )
 
 
 def check_rest_fits(ob):

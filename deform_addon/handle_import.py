@@ -4,7 +4,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from .binding import take_bind_pose
+from .binding import check_mesh_object, take_bind_pose
 from .core.handle_files import read_def, read_handles, read_sel
 from .operators import new_empty
 
@@ -18,10 +18,7 @@ def import_handles(ob, path, def_path=None):
     matrix kept at the centroid: Bind, then Update, shows the file's pose. Files are read before
     anything is created, so a bad file changes nothing (``ValueError``).
     """
-    if ob is None or ob.type != "MESH":
-        raise ValueError("Select the mesh object to import handles for and make it active.")
-    if ob.mode == "EDIT":
-        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    check_mesh_object(ob)
     if not path:
         raise ValueError("Choose a .sel or .json handles file.")
     n = len(ob.data.vertices)

@@ -405,3 +405,35 @@ def test_undo_and_redo_of_a_group_change_and_bind_rebuild_the_binding(empty_scen
     bigger = tip_of(vertices)
     bigger[added] = True
     np.testing.assert_allclose(lifted_result(), expected(bigger), atol=1e-5)
+
+
+# ------------------------------------------------------------------------- 11: library data
+def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_scene, tmp_path):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    library = str(tmp_path / "library.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=library)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(library, link=True) as (source, target):
+        target.objects = ["Grid", "tip empty"]
+    for linked in target.objects:
+        bpy.context.scene.collection.objects.link(linked)
+    override = bpy.data.objects["Grid"].override_create(remap_local_usages=True)
+    assert override.data.library is not None
+    activate(override)
+    cache = tmp_path / "grid.pc2"
+    for operator, arguments in (
+        (bpy.ops.object.detail_deform_bind, {}),
+        (bpy.ops.object.detail_deform_update, {}),
+        (bpy.ops.object.detail_deform_reset, {}),
+        (bpy.ops.object.detail_deform_apply, {}),
+        (bpy.ops.object.detail_deform_unbind, {}),
+        (bpy.ops.object.detail_deform_bake, {"filepath": str(cache), "frame_start": 1, "frame_end": 2}),
+        (bpy.ops.object.detail_deform_import_handles, {"filepath": str(tmp_path / "none.json")}),
+    ):
+        with pytest.raises(RuntimeError, match="comes from the library .*library.blend and cannot be changed"):
+            operator(**arguments)
+    np.testing.assert_array_equal(positions(override), vertices.astype(np.float32))
+    assert override.detail_deform.is_bound and not cache.exists()
