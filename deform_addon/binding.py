@@ -479,12 +479,34 @@ def take_warnings(ob):
 
 
 def show_stage_after_change(ob, context):
-    """The stage property changed: show the new stage at once if ob is bound (silently otherwise)."""
+    """The stage property changed: show the new stage at once if ob is bound (say why not otherwise)."""
     if ob.detail_deform.is_bound:
         try:
             update(ob)
         except ValueError as error:
-            print(f"Detail Deform: {error}")
+            tell(ob, str(error))
+        else:
+            tell_warnings(ob)
+
+
+def tell(ob, sentence):
+    """Show a sentence of a path that has no operator report (a handler, a property) in ob's panel.
+
+    Printed to the console too; an empty sentence clears the panel's line. Written only when it
+    changes, so a handler does not trigger itself again.
+    """
+    settings = ob.detail_deform
+    if sentence:
+        print(f"Detail Deform: {ob.name}: {sentence}")
+    if settings.message != sentence:
+        settings.message = sentence
+
+
+def tell_warnings(ob):
+    """Show the warnings of a bind that ran on a path without a report (see ``tell``), if any."""
+    warnings = take_warnings(ob)
+    if warnings:
+        tell(ob, " ".join(warnings))
 
 
 # -------------------------------------------------------------------------------- baking
@@ -631,19 +653,23 @@ def live_switched(ob, context):
     settings = ob.detail_deform
     if not settings.live:
         return
+    tell(ob, "")
     try:
         if not settings.is_bound:
             bind(ob)
         update(ob)
     except ValueError as error:
-        print(f"Detail Deform: {error}")
         settings.live = False
+        tell(ob, f"Follow Empties could not start: {error}")
+    else:
+        tell_warnings(ob)
 
 
 def follow_live_objects(scene, depsgraph=None):
     """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers).
 
     depsgraph: the handler's; during an animation render it is the only one at the rendered frame.
+    What goes wrong, or what a rebind on the way warns about, shows in the object's panel.
     """
     for ob in scene.objects:
         if ob.type != "MESH" or ob.mode == "EDIT":
@@ -654,5 +680,7 @@ def follow_live_objects(scene, depsgraph=None):
         try:
             update(ob, only_if_changed=True, depsgraph=depsgraph)
         except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
-            print(f"Detail Deform: live update of {ob.name} stopped: {error}")
             settings.live = False
+            tell(ob, f"Follow Empties switched itself off: {error}")
+        else:
+            tell_warnings(ob)

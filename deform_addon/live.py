@@ -33,6 +33,7 @@ class LiveSession:
         self.generation = _file_generation[0]
         self.updates = 0
         self.last_update_seconds = 0.0
+        self.warnings = []
 
     def object(self):
         """Return the session's object, or None if it was deleted, renamed away or the file changed."""
@@ -53,6 +54,7 @@ class LiveSession:
             written = binding.update(ob, only_if_changed=True)
         except ValueError as error:
             return str(error)
+        self.warnings += binding.take_warnings(ob)  # a rebind on the way (a renamed group)
         if not written:
             return "idle"
         self.updates += 1
@@ -98,11 +100,17 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             return False
         return True
 
+    def _report_warnings(self):
+        for warning in self._session.warnings:
+            self.report({"WARNING"}, warning)
+        self._session.warnings = []
+
     def execute(self, context):
         """Without a window (scripts, background): one update from the Empties as they are."""
         if not self._start(context):
             return {"CANCELLED"}
         status = self._session.tick()
+        self._report_warnings()
         if status not in ("updated", "idle"):
             self.report({"ERROR"}, status)
             return {"CANCELLED"}
@@ -122,6 +130,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
                 status = self._session.tick()
             except Exception as error:  # never leave a modal running after an unexpected fault
                 status = f"an unexpected {type(error).__name__}: {error}"
+            self._report_warnings()
             if status == "updated":
                 self._set_header(context, self._session.header())
             elif status != "idle":

@@ -30,6 +30,7 @@ class _ObjectOperator:
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
+        binding.tell(ob, "")  # reported here: the panel's line of the live paths is old news
         for warning in binding.take_warnings(ob):
             self.report({"WARNING"}, warning)
         for sentence in (said, done_message):

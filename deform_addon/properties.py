@@ -82,6 +82,9 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
     handle_count: IntProperty(name="Handles", description="Handles at bind")
     handle_signature: StringProperty(description="Vertex groups of the handles at bind")
+    message: StringProperty(
+        name="Message", description="What the live paths (Follow Empties, the stage) last had to say"
+    )
     bind_stamp: StringProperty(description="Names the last bind: undo and redo restore the one of their state")
     written_matrix: FloatVectorProperty(
         size=(4, 4), subtype="MATRIX", default=IDENTITY, description="The object's world matrix at the last write"

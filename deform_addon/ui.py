@@ -49,6 +49,8 @@ def draw_detail_deform(layout, ob):
     column.operator("object.detail_deform_bake", text="Bake to Point Cache", icon="FILE_CACHE")
 
     box = layout.box()
+    if settings.message:
+        box.label(text=settings.message, icon="ERROR")
     if settings.is_bound:
         box.label(text=f"Bound: {settings.vertex_count} vertices, {settings.handle_count} handles", icon="CHECKMARK")
         box.label(text=f"Bind {settings.bind_time:.2f} s, last update {1e3 * settings.update_time:.1f} ms")

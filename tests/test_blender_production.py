@@ -437,3 +437,43 @@ def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_sce
             operator(**arguments)
     np.testing.assert_array_equal(positions(override), vertices.astype(np.float32))
     assert override.detail_deform.is_bound and not cache.exists()
+
+
+# ------------------------------------------------------------- 13: messages on the live paths
+def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, capfd):
+    import bmesh  # importable only once bpy is
+
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    settings = ob.detail_deform
+    settings.live = True
+    ob.vertex_groups["tip"].name = "lifted"  # the handle row still names "tip"
+    move(empty, 0.2)
+    assert "the vertex group 'tip' does not exist" in settings.message and settings.live
+
+    settings.handles[1].vertex_group = "lifted"
+    move(empty, 0.1)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"} and settings.message == ""
+    edit = bmesh.new()
+    edit.from_mesh(ob.data)
+    edit.faces.ensure_lookup_table()
+    edit.faces.remove(edit.faces[0])
+    edit.to_mesh(ob.data)
+    edit.free()
+    move(empty, 0.1)
+    assert not settings.live
+    assert settings.message.startswith("Follow Empties switched itself off: The faces of Grid changed")
+
+    settings.handles.clear()
+    settings.live = True
+    assert not settings.live and settings.message.startswith("Follow Empties could not start: Grid has no handles")
+    assert "Follow Empties could not start" in capfd.readouterr().out
+
+
+def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
+    ob, empty, _vertices = two_handle_grid()
+    session = glue.live.LiveSession(ob)
+    ob.vertex_groups["tip"].name = "lifted"
+    move(empty, 0.2)
+    assert session.tick() == "updated"
+    assert any("'tip' does not exist" in warning for warning in session.warnings)
