@@ -75,7 +75,7 @@ class LiveSession:
         """Return the text for the 3D View header while the session runs."""
         deformer = self.binding.deformer
         return (
-            f"Detail Deform Live: {deformer.n_vertices} vertices, {deformer.n_handles} handles, "
+            f"Detail Deform Live: {len(self.binding.layout.rest)} vertices, {deformer.n_handles} handles, "
             f"last update {1e3 * self.last_update_seconds:.1f} ms  |  Enter/Space: keep   Esc/Right-click: restore"
         )
 
