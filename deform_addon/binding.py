@@ -107,6 +107,16 @@ def other_bound_users(ob):
     return [other for other in bpy.data.objects if other.data == mesh and other != ob and other.detail_deform.is_bound]
 
 
+def check_mesh_not_bound_elsewhere(ob):
+    """Raise ``ValueError`` if another object is bound to ob's mesh (one rest shape, one binding)."""
+    sharing = other_bound_users(ob)
+    if sharing:
+        raise ValueError(
+            f"{ob.name} shares its mesh with {sharing[0].name}, which is bound to it: make the mesh single-user "
+            "(Object > Relation > Make Single User > Object & Data) or unbind the other object first."
+        )
+
+
 def check_can_deform(ob):
     """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
     check_mesh_object(ob)
@@ -209,6 +219,17 @@ def world_matrix(thing, depsgraph=None):
     return np.array(thing.matrix_world, dtype=np.float64)
 
 
+def _invertible(matrix):
+    return abs(np.linalg.det(matrix[:3, :3])) > 1e-30
+
+
+def inverted(matrix, what):
+    """Return the inverse of a ``(4, 4)`` world matrix; ``ValueError`` naming ``what`` if it has none."""
+    if not _invertible(matrix):
+        raise ValueError(f"{what} is scaled to zero along some axis, so no motion can be measured in its space.")
+    return np.linalg.inv(matrix)
+
+
 def take_bind_pose(item, empty, object_world, empty_world=None):
     """Make the Empty's world matrix (or ``empty_world``) and the object's ``object_world`` the handle's bind pose."""
     item.bind_matrix = _as_blender_matrix(empty.matrix_world if empty_world is None else empty_world)
@@ -232,7 +253,7 @@ def handle_transforms(ob, depsgraph=None):
     handler's, which during an animation render is the render's).
     """
     world = world_matrix(ob, depsgraph)
-    world_inverse = np.linalg.inv(world)
+    world_inverse = inverted(world, ob.name)
     handles = ob.detail_deform.handles
     transforms = np.repeat(np.eye(4)[None], len(handles), axis=0)
     for h, item in enumerate(handles):
@@ -246,8 +267,8 @@ def handle_transforms(ob, depsgraph=None):
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
         if not object_bound.any():  # bound before the object's matrix was kept: it is the one now
             item.bind_object_matrix, object_bound = _as_blender_matrix(world), world
-        if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):
-            transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ object_bound  # unmoved: exactly I
+        if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):  # unmoved: exactly I
+            transforms[h] = world_inverse @ current @ inverted(bound, f"The bind pose of {empty.name}") @ object_bound
     return transforms
 
 
@@ -264,7 +285,7 @@ def pose_new_handle(ob, item, empty, indices):
         return
     motion = rigid_fit(rest[indices].astype(np.float64), mesh_data.read_positions(ob.data)[indices].astype(np.float64))
     world = world_matrix(ob)
-    empty_world = world @ np.linalg.inv(motion) @ np.linalg.inv(world) @ world_matrix(empty)
+    empty_world = world @ np.linalg.inv(motion) @ inverted(world, ob.name) @ world_matrix(empty)
     take_bind_pose(item, empty, world, empty_world)
 
 
@@ -289,12 +310,7 @@ def bind(ob, progress=None):
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
     """
     check_can_deform(ob)
-    sharing = other_bound_users(ob)
-    if sharing:
-        raise ValueError(
-            f"{ob.name} shares its mesh with {sharing[0].name}, which is bound to it: make the mesh single-user "
-            "(Object > Relation > Make Single User > Object & Data) or unbind the other object first."
-        )
+    check_mesh_not_bound_elsewhere(ob)
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
     follow_space_change(ob)
@@ -391,7 +407,7 @@ def follow_space_change(ob):
     if not (settings.is_bound and settings.has_written) or len(ob.data.vertices) != settings.vertex_count:
         return False
     world, then = np.array(ob.matrix_world, dtype=np.float64), np.array(settings.written_matrix, dtype=np.float64)
-    if np.array_equal(world, then):
+    if np.array_equal(world, then) or not _invertible(world) or not _invertible(then):
         return False
     probe_then = np.array(settings.written_probe, dtype=np.float64).reshape(-1, 3)
     probe_now = mesh_data.read_positions(ob.data)[list(settings.probe_indices)].astype(np.float64)

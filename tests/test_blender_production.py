@@ -477,3 +477,13 @@ def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
     move(empty, 0.2)
     assert session.tick() == "updated"
     assert any("'tip' does not exist" in warning for warning in session.warnings)
+
+
+def test_an_object_scaled_to_zero_refuses_with_a_sentence(empty_scene):
+    ob, _empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.scale.z = 0.0
+    bpy.context.view_layer.update()
+    with pytest.raises(RuntimeError, match="Grid is scaled to zero along some axis"):
+        bpy.ops.object.detail_deform_update()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
