@@ -347,7 +347,7 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
-    _remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
+    remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 
 
@@ -383,7 +383,7 @@ def _matches_the_data(binding, ob):
 
 
 # ------------------------------------------------------------------------- the mesh's space
-def _remember_space(ob, positions, choose_probes=False):
+def remember_space(ob, positions, choose_probes=False):
     """Note the object's world matrix and where six probe vertices are in the ``(n, 3)`` positions written."""
     settings = ob.detail_deform
     if choose_probes:
@@ -450,7 +450,7 @@ def update(ob, only_if_changed=False, depsgraph=None):
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     mesh_data.write_positions(ob.data, positions)
-    _remember_space(ob, positions)
+    remember_space(ob, positions)
     binding.shown = (stage, transforms)
     settings.update_time = time.perf_counter() - started
     return True
@@ -609,7 +609,7 @@ def reset(ob):
     settings.live = False  # else the next frame or Empty move deforms it again
     mesh_data.write_positions(ob.data, rest)
     if settings.is_bound:
-        _remember_space(ob, rest)
+        remember_space(ob, rest)
     forget_shown(ob)
     return FOLLOW_OFF if was_following else None
 

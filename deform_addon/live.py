@@ -67,6 +67,8 @@ class LiveSession:
         if ob is not None and ob.mode != "EDIT" and len(ob.data.vertices) == len(self.before):
             mesh_data.write_positions(ob.data, self.before)
             binding.forget_shown(ob)
+            if ob.detail_deform.is_bound:
+                binding.remember_space(ob, self.before)
 
     def confirm(self):
         """Keep the result (the operator's undo step records it)."""
