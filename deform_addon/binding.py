@@ -543,6 +543,10 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     binding = ensure_binding(ob)
     if not filepath:
         raise ValueError("Choose the file to bake into (a .pc2 point cache).")
+    if filepath.startswith("//") and not bpy.data.filepath:
+        raise ValueError(
+            "Save the .blend first, or choose an absolute path: a path starting with // is relative to it."
+        )
     if frame_end < frame_start:
         raise ValueError(f"The last frame to bake ({frame_end}) comes before the first ({frame_start}).")
     path = bpy.path.abspath(filepath)

@@ -153,6 +153,8 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
         "FINISHED"
     }
     assert path.stat().st_size == 32 + 3 * len(ob.data.vertices) * 12 and not len(ob.modifiers)
+    with pytest.raises(RuntimeError, match="Save the .blend first"):
+        bpy.ops.object.detail_deform_bake(filepath="//grid.pc2", frame_start=1, frame_end=3)
     with pytest.raises(RuntimeError, match="comes before the first"):
         bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
     with pytest.raises(RuntimeError, match="Cannot write the bake"):
