@@ -38,6 +38,16 @@ def activate(ob):
     bpy.context.view_layer.objects.active = ob
 
 
+def parent_in_place(child, parent):
+    """Parent child to parent without moving it (as Ctrl+P, Object, does)."""
+    bpy.context.view_layer.update()
+    world = child.matrix_world.copy()
+    child.parent = parent
+    child.matrix_parent_inverse = parent.matrix_world.inverted()
+    child.matrix_world = world
+    bpy.context.view_layer.update()
+
+
 def select_in_edit_mode(ob, indices):
     """Enter Edit Mode on ob with exactly the vertices ``indices`` selected."""
     import bmesh  # importable only once bpy is

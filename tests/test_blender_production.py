@@ -4,7 +4,14 @@ undo, partial weights, seams, library data and the messages of the live paths.""
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, evaluated_positions, positions, select_in_edit_mode, two_handle_grid
+from blender_scene import (
+    activate,
+    evaluated_positions,
+    parent_in_place,
+    positions,
+    select_in_edit_mode,
+    two_handle_grid,
+)
 from mathutils import Euler, Matrix
 
 
@@ -29,12 +36,7 @@ def tip_of(vertices):
 def test_moving_the_object_with_its_parented_empties_deforms_nothing(empty_scene):
     ob, empty, vertices = two_handle_grid()
     ob.matrix_world = Matrix.Translation((1.0, 2.0, -0.5)) @ Euler((0.2, 0.1, 0.7)).to_matrix().to_4x4()
-    bpy.context.view_layer.update()
-    world_before = empty.matrix_world.copy()
-    empty.parent = ob
-    empty.matrix_parent_inverse = ob.matrix_world.inverted()
-    empty.matrix_world = world_before
-    bpy.context.view_layer.update()
+    parent_in_place(empty, ob)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
     ob.matrix_world = Matrix.Translation((-3.0, 0.5, 1.0)) @ Euler((1.1, -0.4, 2.0)).to_matrix().to_4x4()
     bpy.context.view_layer.update()

@@ -3,7 +3,16 @@
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, add_handle, evaluated_positions, grid, mesh_object, positions, two_handle_grid
+from blender_scene import (
+    activate,
+    add_handle,
+    evaluated_positions,
+    grid,
+    mesh_object,
+    parent_in_place,
+    positions,
+    two_handle_grid,
+)
 from helpers_data import COURSE, SURVEY_SCENARIOS
 from mathutils import Euler, Matrix, Vector
 
@@ -37,12 +46,7 @@ def test_rotated_scaled_parented_object_and_parented_empty(empty_scene):
     ob.matrix_basis = Matrix.Diagonal((1.0, 2.5, 0.5, 1.0))  # uneven scale under a rotated parent
     arm = bpy.data.objects.new("Arm", None)
     bpy.context.scene.collection.objects.link(arm)
-    bpy.context.view_layer.update()
-    world_before = empty.matrix_world.copy()
-    empty.parent = arm
-    empty.matrix_parent_inverse = arm.matrix_world.inverted()
-    empty.matrix_world = world_before
-    bpy.context.view_layer.update()
+    parent_in_place(empty, arm)
     activate(ob)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
     bind_matrix = np.array(empty.matrix_world)
