@@ -8,12 +8,16 @@ their bind matrices.
 """
 
 import time
+import uuid
 
 import bpy
 import numpy as np
+from mathutils import Matrix
 
 from . import mesh_data
 from .core import Deformer
+from .core.point_cache import PC2Writer
+from .core.seams import weld
 from .core.smooth_rest import default_detail_size
 
 #: The core's name of each stage the panel offers.
@@ -25,19 +29,21 @@ class Binding:
 
     deformer: the core ``Deformer`` (double-precision moves: in single precision, thin parts of B lose
     their frames to rounding); fingerprint, signature, detail_setting: the topology, the handle groups
-    and the detail size setting it was built for; shown: (stage, ``(H, 4, 4)`` transforms, rotations)
-    last written, or None; unreported_warnings: what the bind found that no operator has told the
-    artist yet.
+    and the detail size setting it was built for; layout: the welded mesh and its handles
+    (``Layout``); shown: (stage, ``(H, 4, 4)`` transforms, rotations) last written, or None;
+    unreported_warnings: what the bind found that no operator has told the artist yet.
     """
 
-    def __init__(self, deformer, fingerprint, signature, detail_setting, warnings):
+    def __init__(self, deformer, fingerprint, signature, detail_setting, warnings, layout):
         self.deformer = deformer
+        self.layout = layout
         self.fingerprint = fingerprint
         self.signature = signature
         self.detail_setting = detail_setting
         self.unreported_warnings = list(warnings)
         self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
         self.shown = None
+        self.stamp = None
 
 
 _bindings = {}
@@ -66,12 +72,56 @@ def _key(ob):
 
 
 # ------------------------------------------------------------------------ reading the object
-def check_can_deform(ob):
-    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+def check_mesh_object(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode whose mesh can be written."""
     if ob is None or ob.type != "MESH":
         raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
     if ob.mode == "EDIT":
         raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    if not (ob.is_editable and ob.data.is_editable):
+        library = ob.data.library or ob.library
+        where = f"the library {library.filepath}" if library is not None else "a library"
+        raise ValueError(
+            f"The mesh of {ob.name} comes from {where} and cannot be changed here: make it local "
+            "(Object > Relation > Make Local > Selected Objects and Data) to deform it."
+        )
+
+
+def check_rest_fits(ob):
+    """Raise ``ValueError`` if bound ob's vertex count is not the one its rest shape was stored for.
+
+    An applied Mirror or Subdivision modifier (or deleted vertices) leaves the rest attribute with
+    values for vertices it was never taken from: writing it would put them in the wrong places.
+    """
+    settings = ob.detail_deform
+    if settings.is_bound and len(ob.data.vertices) != settings.vertex_count:
+        raise ValueError(
+            f"{ob.name} has {len(ob.data.vertices)} vertices now and had {settings.vertex_count} at Bind, "
+            "so its stored rest shape no longer fits: undo the change, or Apply to keep the current shape."
+        )
+
+
+def other_bound_users(ob):
+    """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest)."""
+    mesh = ob.data
+    if mesh.users < 2:
+        return []
+    return [other for other in bpy.data.objects if other.data == mesh and other != ob and other.detail_deform.is_bound]
+
+
+def check_mesh_not_bound_elsewhere(ob):
+    """Raise ``ValueError`` if another object is bound to ob's mesh (one rest shape, one binding)."""
+    sharing = other_bound_users(ob)
+    if sharing:
+        raise ValueError(
+            f"{ob.name} shares its mesh with {sharing[0].name}, which is bound to it: make the mesh single-user "
+            "(Object > Relation > Make Single User > Object & Data) or unbind the other object first."
+        )
+
+
+def check_can_deform(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+    check_mesh_object(ob)
     if not len(ob.detail_deform.handles):
         raise ValueError(f"{ob.name} has no handles: add one (vertex group and Empty) first.")
 
@@ -85,12 +135,10 @@ def handle_signature(ob):
     )
 
 
-def handle_ids(ob):
-    """Return ``((n,) int handle ids, [problem sentences])`` from the handles' vertex groups.
+def handle_weights(ob):
+    """Return ``((H, n) float32 weights of the handles' vertex groups, [problem sentences])``.
 
-    A vertex belongs to the handle whose group gives it the largest weight above 0 (ties: the first
-    handle in the list); -1 means free. A handle without a usable group gets no vertex, and a
-    problem sentence says so.
+    A handle without a usable group gets a row of zeros, and a problem sentence says so.
     """
     handles = ob.detail_deform.handles
     weights = mesh_data.group_weights(ob, [item.vertex_group for item in handles])
@@ -102,8 +150,56 @@ def handle_ids(ob):
             problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' does not exist.")
         elif not (row > 0).any():
             problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' has no vertex.")
-    ids = np.where(weights.max(axis=0) > 0, np.argmax(weights, axis=0), -1)
-    return ids, problems
+    return weights, problems
+
+
+#: Vertices closer than this fraction of the bounding box diagonal are one vertex to the deformer.
+WELD_TOLERANCE = 1e-6
+
+
+class Layout:
+    """What the deformer is built on: the mesh with split seams welded, and the handles of its vertices.
+
+    A vertex belongs to the handle whose group gives it the largest weight (ties: the first handle).
+    Weight 1 makes it a hard constraint of that handle; a largest weight w in (0, 1) leaves it free in
+    the solve and blends its result r into ``w * T_h [rest; 1] + (1 - w) * r`` (``blend_into``).
+
+    rest: ``(n, 3)`` the rest shape as stored; vertices, triangles: the welded mesh, ``(k, 3)``;
+    to_welded: ``(n,)`` int, the welded vertex of each vertex, or None when nothing was merged;
+    merged: how many vertices were merged into another; ids: ``(k,)`` int, -1 free or the handle;
+    blended: ``(p,)`` welded vertices with a partial weight, with their handles and weights.
+    """
+
+    def __init__(self, rest, triangles, weights):
+        diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
+        self.rest = rest
+        self.vertices, self.triangles, to_welded = weld(rest, triangles, WELD_TOLERANCE * diagonal)
+        self.merged = len(rest) - len(self.vertices)
+        self.to_welded = to_welded if self.merged else None
+        if self.merged:
+            welded = np.zeros((len(weights), len(self.vertices)), dtype=weights.dtype)
+            for row, welded_row in zip(weights, welded, strict=True):
+                np.maximum.at(welded_row, to_welded, row)  # a merged vertex has its members' largest weight
+            weights = welded
+        largest, owner = weights.max(axis=0), np.argmax(weights, axis=0)
+        hard = largest >= 1.0
+        self.ids = np.where(hard, owner, -1)
+        self.blended = np.flatnonzero((largest > 0) & ~hard)
+        self.blend_handles = owner[self.blended]
+        self.blend_weights = largest[self.blended].astype(np.float64)[:, None]
+
+    def blend_into(self, positions, welded_rest, transforms):
+        """Blend the partially weighted vertices of ``(k, 3)`` positions in place (see the class)."""
+        if not len(self.blended):
+            return
+        motion = transforms[self.blend_handles]
+        targets = np.einsum("pij,pj->pi", motion[:, :3, :3], welded_rest[self.blended]) + motion[:, :3, 3]
+        w = self.blend_weights
+        positions[self.blended] = w * targets + (1.0 - w) * positions[self.blended]
+
+    def unweld(self, positions):
+        """Return ``(k, 3)`` welded positions as ``(n, 3)``: a merged vertex lands where its weld does."""
+        return positions if self.to_welded is None else positions[self.to_welded]
 
 
 def empty_in_scene(empty):
@@ -114,28 +210,96 @@ def empty_in_scene(empty):
         return None
 
 
-def handle_transforms(ob):
+def world_matrix(thing, depsgraph=None):
+    """Return thing's ``(4, 4)`` world matrix, as evaluated in depsgraph when one is given.
+
+    During an animation render only the render's depsgraph holds the frame's matrices; the
+    original objects keep the ones of the frame the render started on.
+    """
+    if depsgraph is not None:
+        thing = thing.evaluated_get(depsgraph)
+    return np.array(thing.matrix_world, dtype=np.float64)
+
+
+def _invertible(matrix):
+    return abs(np.linalg.det(matrix[:3, :3])) > 1e-30
+
+
+def inverted(matrix, what):
+    """Return the inverse of a ``(4, 4)`` world matrix; ``ValueError`` naming ``what`` if it has none."""
+    if not _invertible(matrix):
+        raise ValueError(f"{what} is scaled to zero along some axis, so no motion can be measured in its space.")
+    return np.linalg.inv(matrix)
+
+
+def take_bind_pose(item, empty, object_world, empty_world=None):
+    """Make the Empty's world matrix (or ``empty_world``) and the object's ``object_world`` the handle's bind pose."""
+    item.bind_matrix = _as_blender_matrix(empty.matrix_world if empty_world is None else empty_world)
+    item.bind_object_matrix = _as_blender_matrix(object_world)
+    item.bind_empty = empty
+
+
+def _as_blender_matrix(matrix):
+    """Return a 4x4 matrix (numpy or mathutils) as a ``mathutils.Matrix`` (what a matrix property takes)."""
+    return Matrix([tuple(map(float, row)) for row in np.asarray(matrix, dtype=np.float64)])
+
+
+def handle_transforms(ob, depsgraph=None):
     """Return the ``(H, 4, 4)`` motions of the handles in the mesh's own space.
 
-    For an Empty E: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @ ob.matrix_world``; a handle
-    with no Empty (or one deleted since) is a fixed anchor, the identity. An Empty assigned after
-    bind starts from where it is now (its bind matrix is taken on first use).
+    For an Empty E, as for Blender's Hook modifier: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1
+    @ ob_bind``, with ``ob_bind`` the object's world matrix when ``E_bind`` was taken, so moving the
+    object together with its Empties deforms nothing. A handle with no Empty (or one deleted since)
+    is a fixed anchor, the identity. An Empty assigned after bind starts from where it is now (its
+    bind pose is taken on first use). depsgraph: read the evaluated matrices from it (the frame
+    handler's, which during an animation render is the render's).
     """
-    world = np.array(ob.matrix_world, dtype=np.float64)
-    world_inverse = np.linalg.inv(world)
+    world = world_matrix(ob, depsgraph)
+    world_inverse = inverted(world, ob.name)
     handles = ob.detail_deform.handles
     transforms = np.repeat(np.eye(4)[None], len(handles), axis=0)
     for h, item in enumerate(handles):
         empty = empty_in_scene(item.empty)
         if empty is None:
             continue
+        current = world_matrix(empty, depsgraph)
         if item.bind_empty != empty:
-            item.bind_matrix = empty.matrix_world.copy()
-            item.bind_empty = empty
-        current, bound = np.array(empty.matrix_world, dtype=np.float64), np.array(item.bind_matrix, dtype=np.float64)
-        if not np.array_equal(current, bound):  # an unmoved Empty stays the exact identity
-            transforms[h] = world_inverse @ current @ np.linalg.inv(bound) @ world
+            take_bind_pose(item, empty, world, current)
+        bound = np.array(item.bind_matrix, dtype=np.float64)
+        object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        if not object_bound.any():  # bound before the object's matrix was kept: it is the one now
+            item.bind_object_matrix, object_bound = _as_blender_matrix(world), world
+        if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):  # unmoved: exactly I
+            transforms[h] = world_inverse @ current @ inverted(bound, f"The bind pose of {empty.name}") @ object_bound
     return transforms
+
+
+def pose_new_handle(ob, item, empty, indices):
+    """Give a handle added on a posed, bound ob the bind pose that keeps its region where it shows.
+
+    indices: the region's vertices. The rigid motion that best maps their stored rest onto where
+    they are shown (least squares) becomes the handle's motion with the Empty where it is now, so
+    the next update neither snaps the region back to rest nor leaves the Empty away from it.
+    Does nothing on an unbound object or one whose rest no longer fits.
+    """
+    rest = mesh_data.read_rest(ob.data)
+    if not ob.detail_deform.is_bound or rest is None or len(rest) != ob.detail_deform.vertex_count:
+        return
+    motion = rigid_fit(rest[indices].astype(np.float64), mesh_data.read_positions(ob.data)[indices].astype(np.float64))
+    world = world_matrix(ob)
+    empty_world = world @ np.linalg.inv(motion) @ inverted(world, ob.name) @ world_matrix(empty)
+    take_bind_pose(item, empty, world, empty_world)
+
+
+def rigid_fit(source, target):
+    """Return the ``(4, 4)`` rotation and translation that best map ``(k, 3)`` source onto target points."""
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    u, _s, vt = np.linalg.svd((source - source_mean).T @ (target - target_mean))
+    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
+    motion = np.eye(4)
+    motion[:3, :3] = vt.T @ flip @ u.T
+    motion[:3, 3] = target_mean - motion[:3, :3] @ source_mean
+    return motion
 
 
 # ------------------------------------------------------------------------------- binding
@@ -148,24 +312,29 @@ def bind(ob, progress=None):
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
     """
     check_can_deform(ob)
+    check_mesh_not_bound_elsewhere(ob)
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
+    follow_space_change(ob)
     stored_rest = mesh_data.read_rest(mesh)
+    if stored_rest is not None:
+        check_rest_fits(ob)
     rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
     triangles = mesh_data.read_triangles(mesh)
     if not len(triangles):
         raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
-    ids, problems = handle_ids(ob)
-    if ids.max() < 0:
-        raise ValueError(f"No handle of {ob.name} has any vertex: assign vertices to the handles' vertex groups.")
+    weights, problems = handle_weights(ob)
+    layout = Layout(rest, triangles, weights)
+    if layout.ids.max() < 0:
+        raise ValueError(f"No handle of {ob.name} has a vertex of weight 1: assign vertices to the handles' groups.")
     if settings.detail_size_auto:  # rounded as the property stores it, so the setting compares equal
-        detail_size = float(np.float32(default_detail_size(rest, triangles)))
+        detail_size = float(np.float32(default_detail_size(layout.vertices, layout.triangles)))
     else:
         detail_size = settings.detail_size
     deformer = Deformer(
-        rest,
-        triangles,
-        ids,
+        layout.vertices,
+        layout.triangles,
+        layout.ids,
         detail_size=detail_size,
         rotations=settings.rotations.lower(),
         progress=progress,
@@ -179,14 +348,19 @@ def bind(ob, progress=None):
     for item in settings.handles:
         empty = empty_in_scene(item.empty)
         if empty is not None and item.bind_empty != empty:
-            item.bind_matrix = empty.matrix_world.copy()
-            item.bind_empty = empty
+            take_bind_pose(item, empty, ob.matrix_world)
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
     binding = Binding(
-        deformer, mesh_data.topology_fingerprint(mesh), handle_signature(ob), detail_setting(settings), warnings
+        deformer,
+        mesh_data.topology_fingerprint(mesh),
+        handle_signature(ob),
+        detail_setting(settings),
+        warnings,
+        layout,
     )
+    binding.stamp = settings.bind_stamp = uuid.uuid4().hex
     forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
     settings.is_bound = True
@@ -196,6 +370,7 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
+    remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 
 
@@ -211,18 +386,13 @@ def ensure_binding(ob):
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
     fingerprint = mesh_data.topology_fingerprint(ob.data)
     if fingerprint != settings.topology_hash:
+        check_rest_fits(ob)
         raise ValueError(
-            f"The faces or vertex count of {ob.name} changed since it was bound "
-            f"({len(ob.data.vertices)} vertices now, {settings.vertex_count} then): "
+            f"The faces of {ob.name} changed since it was bound: "
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     binding = _bindings.get(_key(ob))
-    if (
-        binding is None
-        or binding.fingerprint != fingerprint
-        or binding.signature != handle_signature(ob)
-        or binding.detail_setting != detail_setting(settings)
-    ):
+    if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
         binding = bind(ob)
     return binding
 
@@ -232,19 +402,83 @@ def detail_setting(settings):
     return ("auto",) if settings.detail_size_auto else ("size", settings.detail_size)
 
 
+def _matches_the_data(binding, ob):
+    """Return True if the in-memory binding was built from ob's data as it is (groups, detail size and
+    last bind).
+
+    Undo and redo restore the data of their state, the bind stamp too, but not what is in memory.
+    """
+    settings = ob.detail_deform
+    return (
+        binding.stamp == settings.bind_stamp
+        and binding.signature == handle_signature(ob)
+        and binding.detail_setting == detail_setting(settings)
+    )
+
+
+# ------------------------------------------------------------------------- the mesh's space
+def remember_space(ob, positions, choose_probes=False):
+    """Note the object's world matrix and where six probe vertices are in the ``(n, 3)`` positions written."""
+    settings = ob.detail_deform
+    if choose_probes:
+        rest = mesh_data.read_rest(ob.data)
+        rest = positions if rest is None else rest
+        settings.probe_indices = [int(i) for i in np.concatenate([rest.argmin(axis=0), rest.argmax(axis=0)])]
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = np.asarray(positions, dtype=np.float64)[list(settings.probe_indices)].ravel().tolist()
+    settings.has_written = True
+
+
+def follow_space_change(ob):
+    """Carry the rest shape into the mesh's new space if Apply Scale, Rotation or Set Origin changed it.
+
+    Those change the object's matrix W and move every vertex by ``D = W^-1 @ W_then`` (the world shape
+    stays); a moved object changes W alone. Seen on six probe vertices since the last write, a
+    change of space transforms the stored rest by D, the handles' object bind matrices by D^-1 (so
+    every world position at rest stays), and rebinds on the next use. Returns True if it did.
+    """
+    settings = ob.detail_deform
+    if not (settings.is_bound and settings.has_written) or len(ob.data.vertices) != settings.vertex_count:
+        return False
+    world, then = np.array(ob.matrix_world, dtype=np.float64), np.array(settings.written_matrix, dtype=np.float64)
+    if np.array_equal(world, then) or not _invertible(world) or not _invertible(then):
+        return False
+    probe_then = np.array(settings.written_probe, dtype=np.float64).reshape(-1, 3)
+    probe_now = mesh_data.read_positions(ob.data)[list(settings.probe_indices)].astype(np.float64)
+    change = np.linalg.inv(world) @ then
+    expected = probe_then @ change[:3, :3].T + change[:3, 3]
+    tolerance = 1e-5 * max(1.0, float(np.abs(expected).max()))
+    moved_vertices = np.abs(probe_now - probe_then).max() > tolerance
+    if not (moved_vertices and np.abs(probe_now - expected).max() <= tolerance):
+        return False  # the object moved (or the mesh was edited): its space is the same
+    rest = mesh_data.read_rest(ob.data).astype(np.float64)
+    mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3])
+    undo_change = np.linalg.inv(change)
+    for item in settings.handles:
+        object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        object_bound = object_bound if object_bound.any() else then  # not taken yet: the one before
+        item.bind_object_matrix = _as_blender_matrix(object_bound @ undo_change)
+    _bindings.pop(_key(ob), None)
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = probe_now.ravel().tolist()
+    return True
+
+
 # ------------------------------------------------------------------------------- updating
-def update(ob, only_if_changed=False, rotations=None):
+def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     """Write the chosen stage of ob from its Empties' current transforms; return True if written.
 
     only_if_changed: skip the write when neither the stage, the rotations nor any transform changed
-    since the last one (the live paths). rotations: ``"LINEAR"`` or ``"RIGID"`` instead of the
-    object's setting (Live Edit shows the fast linear result while a handle moves). Raises
+    since the last one (the live paths); depsgraph: where to read the matrices (see
+    ``handle_transforms``); rotations: ``"LINEAR"`` or ``"RIGID"`` instead of the object's setting
+    (Live Edit shows the fast linear result while a handle moves). Raises
     ``ValueError`` without touching the mesh when it cannot update.
     """
     started = time.perf_counter()
     settings = ob.detail_deform
     rotations = rotations or settings.rotations
-    transforms = handle_transforms(ob) if settings.is_bound else None
+    follow_space_change(ob)
+    transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms, rotations):
         return False
     binding = ensure_binding(ob)
@@ -253,17 +487,18 @@ def update(ob, only_if_changed=False, rotations=None):
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     mesh_data.write_positions(ob.data, positions)
+    remember_space(ob, positions)
     binding.shown = (stage, transforms, rotations)
     settings.update_time = time.perf_counter() - started
     return True
 
 
-def handles_moved(ob):
+def handles_moved(ob, depsgraph=None):
     """Return True unless ob's mesh shows an update for the handles' current transforms."""
     binding = _bindings.get(_key(ob))
     if binding is None or binding.shown is None or not ob.detail_deform.is_bound:
         return True
-    return not np.array_equal(binding.shown[1], handle_transforms(ob))
+    return not np.array_equal(binding.shown[1], handle_transforms(ob, depsgraph))
 
 
 def _shows(ob, transforms, rotations):
@@ -275,6 +510,8 @@ def _shows(ob, transforms, rotations):
     binding = _bindings.get(_key(ob))
     if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
         return False
+    if binding.stamp != ob.detail_deform.bind_stamp:  # undone or redone since
+        return False
     shown_stage, shown_transforms, shown_rotations = binding.shown
     return (
         shown_stage == ob.detail_deform.stage
@@ -285,10 +522,16 @@ def _shows(ob, transforms, rotations):
 
 def _stage_positions(binding, stage, transforms, rotations):
     """Return the ``(n, 3)`` positions of one panel stage for ``(H, 4, 4)`` transforms."""
-    deformer = binding.deformer
+    deformer, layout = binding.deformer, binding.layout
+    unmoved = stage == "RESULT" and layout.to_welded is not None and (transforms == np.eye(4)).all()
+    if stage == "REST" or unmoved:
+        return layout.rest  # exactly, also where seams were welded
     if stage == "RESULT":
-        return deformer.deform(transforms, out=binding.buffer, rotations=rotations.lower())
-    return deformer.stage(CORE_STAGE[stage], transforms, rotations=rotations.lower())
+        positions = deformer.deform(transforms, out=binding.buffer, rotations=rotations.lower())
+        layout.blend_into(positions, deformer.rest, transforms)
+    else:
+        positions = deformer.stage(CORE_STAGE[stage], transforms, rotations=rotations.lower())
+    return layout.unweld(positions)
 
 
 def take_warnings(ob):
@@ -301,26 +544,127 @@ def take_warnings(ob):
 
 
 def show_stage_after_change(ob, context):
-    """The stage property changed: show the new stage at once if ob is bound (silently otherwise)."""
+    """The stage property changed: show the new stage at once if ob is bound (say why not otherwise)."""
     if ob.detail_deform.is_bound:
         try:
             update(ob)
         except ValueError as error:
-            print(f"Detail Deform: {error}")
+            tell(ob, str(error))
+        else:
+            tell_warnings(ob)
+
+
+def tell(ob, sentence):
+    """Show a sentence of a path that has no operator report (a handler, a property) in ob's panel.
+
+    Printed to the console too; an empty sentence clears the panel's line. Written only when it
+    changes, so a handler does not trigger itself again.
+    """
+    settings = ob.detail_deform
+    if sentence:
+        print(f"Detail Deform: {ob.name}: {sentence}")
+    if settings.message != sentence:
+        settings.message = sentence
+
+
+def tell_warnings(ob):
+    """Show the warnings of a bind that ran on a path without a report (see ``tell``), if any."""
+    warnings = take_warnings(ob)
+    if warnings:
+        tell(ob, " ".join(warnings))
+
+
+# -------------------------------------------------------------------------------- baking
+#: The name of the Mesh Cache modifier a bake adds.
+BAKE_MODIFIER = "Detail Deform Bake"
+
+
+def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None):
+    """Write S' of every frame from frame_start to frame_end into the PC2 file filepath; return its path.
+
+    One sample per frame, in the mesh's own space, with the Empties as the depsgraph evaluates them
+    at that frame; the scene is put back on its frame afterwards. add_modifier: add (or reuse) a
+    Mesh Cache modifier reading the file at the top of the stack, switch Follow Empties off and show
+    the rest shape, so the file plays the deformation without the extension (a farm, an exporter).
+    progress: optional callable taking the fraction done. Raises ``ValueError``; a bake that fails
+    on the way leaves no file.
+    """
+    binding = ensure_binding(ob)
+    if not filepath:
+        raise ValueError("Choose the file to bake into (a .pc2 point cache).")
+    if filepath.startswith("//") and not bpy.data.filepath:
+        raise ValueError(
+            "Save the .blend first, or choose an absolute path: a path starting with // is relative to it."
+        )
+    if frame_end < frame_start:
+        raise ValueError(f"The last frame to bake ({frame_end}) comes before the first ({frame_start}).")
+    path = bpy.path.abspath(filepath)
+    scene = bpy.context.scene
+    frame_before = (scene.frame_current, scene.frame_subframe)
+    frames = range(frame_start, frame_end + 1)
+    try:
+        with PC2Writer(path, len(ob.data.vertices), frame_start, len(frames)) as cache:
+            for done, frame in enumerate(frames, start=1):
+                scene.frame_set(frame)
+                transforms = handle_transforms(ob, bpy.context.evaluated_depsgraph_get())
+                positions = _stage_positions(binding, "RESULT", transforms, ob.detail_deform.rotations)
+                if not np.isfinite(positions).all():
+                    raise ValueError(f"The deformation of {ob.name} at frame {frame} is not finite; nothing was baked.")
+                cache.write(positions)
+                if progress:
+                    progress(done / len(frames))
+    except OSError as error:
+        raise ValueError(f"Cannot write the bake to {path}: {error.strerror or error}.") from None
+    finally:
+        scene.frame_set(frame_before[0], subframe=frame_before[1])
+    if add_modifier:
+        _add_cache_modifier(ob, filepath, frame_start)
+        ob.detail_deform.live = False
+        reset(ob)
+    return path
+
+
+def _add_cache_modifier(ob, filepath, frame_start):
+    """Make the first modifier of ob a Mesh Cache modifier playing the PC2 file from frame_start."""
+    modifier = ob.modifiers.get(BAKE_MODIFIER)
+    if modifier is None or modifier.type != "MESH_CACHE":
+        modifier = ob.modifiers.new(BAKE_MODIFIER, "MESH_CACHE")
+    modifier.cache_format = "PC2"
+    modifier.filepath = filepath
+    modifier.frame_start = frame_start
+    modifier.frame_scale = 1.0
+    modifier.play_mode = "SCENE"
+    modifier.time_mode = "FRAME"
+    modifier.deform_mode = "OVERWRITE"
+    ob.modifiers.move(list(ob.modifiers).index(modifier), 0)
 
 
 # ---------------------------------------------------------------------- ending a binding
+#: What Reset and Unbind say when they switch Follow Empties off.
+FOLLOW_OFF = "Follow Empties is off now, so the mesh stays at its rest shape."
+
+
 def reset(ob):
-    """Write the stored rest shape S back into the mesh exactly. Raises ``ValueError`` without one."""
-    if ob is None or ob.type != "MESH":
-        raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
-    if ob.mode == "EDIT":
-        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    """Write the stored rest shape S back into the mesh exactly and switch Follow Empties off.
+
+    Returns a sentence to tell the artist (Follow Empties was on), or None. Raises ``ValueError``
+    without a stored rest, or one that no longer fits the mesh (``check_rest_fits``).
+    """
+    check_mesh_object(ob)
     rest = mesh_data.read_rest(ob.data)
     if rest is None:
         raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
+    check_rest_fits(ob)
+    if follow_space_change(ob):
+        rest = mesh_data.read_rest(ob.data)
+    settings = ob.detail_deform
+    was_following = settings.live
+    settings.live = False  # else the next frame or Empty move deforms it again
     mesh_data.write_positions(ob.data, rest)
+    if settings.is_bound:
+        remember_space(ob, rest)
     forget_shown(ob)
+    return FOLLOW_OFF if was_following else None
 
 
 def forget_everything_shown():
@@ -337,9 +681,11 @@ def forget_shown(ob):
 
 
 def _drop_binding(ob):
+    """Drop ob's binding; the mesh's rest shape goes too unless another bound object shares the mesh."""
     settings = ob.detail_deform
     _bindings.pop(_key(ob), None)
-    mesh_data.drop_rest(ob.data)
+    if not other_bound_users(ob):
+        mesh_data.drop_rest(ob.data)
     settings.is_bound = False
     settings.live = False
     for item in settings.handles:
@@ -347,14 +693,24 @@ def _drop_binding(ob):
 
 
 def unbind(ob):
-    """Restore the rest shape and drop the binding; the handles, groups and Empties stay."""
-    reset(ob)
+    """Restore the rest shape and drop the binding; the handles, groups and Empties stay.
+
+    Returns what ``reset`` says, or None. When another bound object shares the mesh, only ob's
+    binding goes: the mesh and its rest shape stay as they are for the other one.
+    """
+    sharing = other_bound_users(ob)
+    if sharing:
+        check_mesh_object(ob)
+        _drop_binding(ob)
+        return f"The mesh and its rest shape stay as they are: {sharing[0].name} is bound to the same mesh."
+    said = reset(ob)
     _drop_binding(ob)
+    return said
 
 
 def apply(ob):
-    """Keep the shape the mesh shows as its new rest and drop the binding."""
-    check_can_deform(ob)
+    """Keep the shape the mesh shows as its new rest and drop the binding (handle rows or not)."""
+    check_mesh_object(ob)
     if not ob.detail_deform.is_bound:
         raise ValueError(f"{ob.name} is not bound: there is nothing to apply.")
     _drop_binding(ob)
@@ -366,20 +722,25 @@ def live_switched(ob, context):
     settings = ob.detail_deform
     if not settings.live:
         return
+    tell(ob, "")
     try:
         if not settings.is_bound:
             bind(ob)
         update(ob)
     except ValueError as error:
-        print(f"Detail Deform: {error}")
         settings.live = False
+        tell(ob, f"Follow Empties could not start: {error}")
+    else:
+        tell_warnings(ob)
 
 
-def follow_live_objects(scene, preview=False):
+def follow_live_objects(scene, depsgraph=None, preview=False):
     """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers).
 
+    depsgraph: the handler's; during an animation render it is the only one at the rendered frame.
     preview: an object with Rigid rotations whose handles moved gets the fast linear result (the
     caller writes the rigid one once the handles rest). Returns True if any preview was written.
+    What goes wrong, or what a rebind on the way warns about, shows in the object's panel.
     """
     previewed = False
     for ob in scene.objects:
@@ -389,11 +750,13 @@ def follow_live_objects(scene, preview=False):
         if not (settings.live and settings.is_bound):
             continue
         try:
-            if preview and settings.rotations == "RIGID" and handles_moved(ob):
-                previewed |= update(ob, only_if_changed=True, rotations="LINEAR")
+            if preview and settings.rotations == "RIGID" and handles_moved(ob, depsgraph):
+                previewed |= update(ob, only_if_changed=True, depsgraph=depsgraph, rotations="LINEAR")
             else:
-                update(ob, only_if_changed=True)
+                update(ob, only_if_changed=True, depsgraph=depsgraph)
         except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
-            print(f"Detail Deform: live update of {ob.name} stopped: {error}")
             settings.live = False
+            tell(ob, f"Follow Empties switched itself off: {error}")
+        else:
+            tell_warnings(ob)
     return previewed

@@ -42,6 +42,7 @@ class LiveSession:
         self.updates = 0
         self.last_update_seconds = 0.0
         self.moved_at = None
+        self.warnings = []
 
     def object(self):
         """Return the session's object, or None if it was deleted, renamed away or the file changed."""
@@ -62,6 +63,7 @@ class LiveSession:
             written = self._update(ob)
         except ValueError as error:
             return str(error)
+        self.warnings += binding.take_warnings(ob)  # a rebind on the way (a renamed group)
         if not written:
             return "idle"
         self.updates += 1
@@ -86,6 +88,8 @@ class LiveSession:
         if ob is not None and ob.mode != "EDIT" and len(ob.data.vertices) == len(self.before):
             mesh_data.write_positions(ob.data, self.before)
             binding.forget_shown(ob)
+            if ob.detail_deform.is_bound:
+                binding.remember_space(ob, self.before)
 
     def confirm(self):
         """Keep the result in the selected rotations (the operator's undo step records it).
@@ -101,7 +105,7 @@ class LiveSession:
         """Return the text for the 3D View header while the session runs."""
         deformer = self.binding.deformer
         return (
-            f"Detail Deform Live: {deformer.n_vertices} vertices, {deformer.n_handles} handles, "
+            f"Detail Deform Live: {len(self.binding.layout.rest)} vertices, {deformer.n_handles} handles, "
             f"last update {1e3 * self.last_update_seconds:.1f} ms  |  Enter/Space: keep   Esc/Right-click: restore"
         )
 
@@ -126,11 +130,17 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             return False
         return True
 
+    def _report_warnings(self):
+        for warning in self._session.warnings:
+            self.report({"WARNING"}, warning)
+        self._session.warnings = []
+
     def execute(self, context):
         """Without a window (scripts, background): one update from the Empties as they are."""
         if not self._start(context):
             return {"CANCELLED"}
         status = self._session.tick()
+        self._report_warnings()
         if status not in ("updated", "idle"):
             self.report({"ERROR"}, status)
             return {"CANCELLED"}
@@ -151,6 +161,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
                 status = self._session.tick()
             except Exception as error:  # never leave a modal running after an unexpected fault
                 status = f"an unexpected {type(error).__name__}: {error}"
+            self._report_warnings()
             if status == "updated":
                 self._set_header(context, self._session.header())
             elif status != "idle":
@@ -191,7 +202,7 @@ def _on_depsgraph_update(scene, depsgraph):
         binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
     if any(update.is_updated_transform for update in depsgraph.updates):
         preview = not bpy.app.background  # an Empty dragged in the viewport: linear until it rests
-        if binding.follow_live_objects(scene, preview=preview):
+        if binding.follow_live_objects(scene, depsgraph, preview=preview):
             _last_preview[0] = time.monotonic()
             if not bpy.app.timers.is_registered(_settle_followers):
                 bpy.app.timers.register(_settle_followers, first_interval=SETTLE_SECONDS)
@@ -214,7 +225,7 @@ def _settle_followers():
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
-    binding.follow_live_objects(scene)
+    binding.follow_live_objects(scene, depsgraph)  # the render's depsgraph during an animation render
 
 
 @persistent

@@ -2,7 +2,7 @@
 
 import bpy
 import numpy as np
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 from mathutils import Matrix, Vector
 
 from . import binding
@@ -22,18 +22,20 @@ class _ObjectOperator:
         """Call ``step(ob)``; report a ValueError as an error, return the operator's result set.
 
         Warnings of a bind that the step ran on the way (a rebind after the handles changed) are
-        reported too.
+        reported too, and so is a sentence the step returns.
         """
         ob = context.active_object
         try:
-            step(ob)
+            said = step(ob)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
+        binding.tell(ob, "")  # reported here: the panel's line of the live paths is old news
         for warning in binding.take_warnings(ob):
             self.report({"WARNING"}, warning)
-        if done_message:
-            self.report({"INFO"}, done_message)
+        for sentence in (said, done_message):
+            if isinstance(sentence, str):
+                self.report({"INFO"}, sentence)
         return {"FINISHED"}
 
 
@@ -63,13 +65,13 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
         if result != {"FINISHED"}:
             return result
         settings = context.active_object.detail_deform
-        counts = f"{settings.vertex_count} vertices and {settings.handle_count} handles"
+        merged = f" ({self._merged} merged with another at the same place)" if self._merged else ""
+        counts = f"{settings.vertex_count} vertices{merged} and {settings.handle_count} handles"
         self.report({"INFO"}, f"Bound {counts} in {settings.bind_time:.2f} s.")
         return {"FINISHED"}
 
-    @staticmethod
-    def _bind_and_show(ob):
-        binding.bind(ob, progress=bpy.context.window_manager.progress_update)
+    def _bind_and_show(self, ob):
+        self._merged = binding.bind(ob, progress=bpy.context.window_manager.progress_update).layout.merged
         binding.update(ob)
 
 
@@ -106,6 +108,52 @@ class OBJECT_OT_detail_deform_unbind(_StepOperator, bpy.types.Operator):
     step = staticmethod(binding.unbind)
 
 
+class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
+    """Bake the result of every frame into a PC2 point cache and play it with a Mesh Cache modifier"""
+
+    bl_idname = "object.detail_deform_bake"
+    bl_label = "Bake"
+
+    filepath: StringProperty(name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write")
+    frame_start: IntProperty(name="Start Frame", default=1, description="The first frame to bake")
+    frame_end: IntProperty(name="End Frame", default=250, description="The last frame to bake")
+    add_modifier: BoolProperty(
+        name="Add Mesh Cache Modifier",
+        default=True,
+        description="Play the bake with a Mesh Cache modifier (Follow Empties goes off; the mesh shows its rest)",
+    )
+    filter_glob: StringProperty(default="*.pc2", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        scene = context.scene
+        self.frame_start, self.frame_end = scene.frame_start, scene.frame_end
+        if not self.filepath:
+            self.filepath = f"//{bpy.path.clean_name(context.active_object.name)}.pc2"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        window_manager = context.window_manager
+        window_manager.progress_begin(0.0, 1.0)
+        try:
+            return self.run(context, self._bake)
+        finally:
+            window_manager.progress_end()
+
+    def _bake(self, ob):
+        path = binding.bake(
+            ob,
+            self.filepath,
+            self.frame_start,
+            self.frame_end,
+            self.add_modifier,
+            bpy.context.window_manager.progress_update,
+        )
+        frames = self.frame_end - self.frame_start + 1
+        played = " and a Mesh Cache modifier plays it (Follow Empties is off)" if self.add_modifier else ""
+        self.report({"INFO"}, f"Baked {frames} frames of {ob.name} into {path}{played}.")
+
+
 class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
     """Make the selected vertices a new handle: a vertex group and an Empty at their centroid"""
 
@@ -137,6 +185,7 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
             empty = new_empty(ob, f"{ob.name} {group.name}", chosen)
             item = ob.detail_deform.handles.add()
             item.vertex_group, item.empty = group.name, empty
+            binding.pose_new_handle(ob, item, empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")
@@ -220,6 +269,7 @@ CLASSES = (
     OBJECT_OT_detail_deform_reset,
     OBJECT_OT_detail_deform_apply,
     OBJECT_OT_detail_deform_unbind,
+    OBJECT_OT_detail_deform_bake,
     OBJECT_OT_detail_deform_add_handle,
     OBJECT_OT_detail_deform_add_handle_row,
     OBJECT_OT_detail_deform_remove_handle,

@@ -8,9 +8,12 @@ from bpy.props import (
     FloatProperty,
     FloatVectorProperty,
     IntProperty,
+    IntVectorProperty,
     PointerProperty,
     StringProperty,
 )
+
+IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
 
 #: Which surface of the method the mesh shows (the course's four pictures).
 STAGE_ITEMS = [
@@ -53,7 +56,11 @@ def _toggle_live(settings, context):
 class DetailDeformHandle(bpy.types.PropertyGroup):
     """One handle: the vertices of a vertex group, moved by an Empty (no Empty: a fixed anchor)."""
 
-    vertex_group: StringProperty(name="Vertex Group", description="The vertices this handle moves")
+    vertex_group: StringProperty(
+        name="Vertex Group",
+        description="The vertices this handle moves: weight 1 follows the Empty exactly; a weight w below 1 "
+        "gives w of the Empty's motion and 1 - w of the free deformation",
+    )
     empty: PointerProperty(
         name="Empty",
         type=bpy.types.Object,
@@ -64,6 +71,13 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
     )
     bind_empty: PointerProperty(
         name="Bound Empty", type=bpy.types.Object, description="The Empty that bind_matrix belongs to"
+    )
+    bind_object_matrix: FloatVectorProperty(
+        name="Object Bind Matrix",
+        size=(4, 4),
+        subtype="MATRIX",
+        description="The mesh object's world matrix when bind_matrix was taken (as a Hook keeps it); "
+        "all zero: not taken yet (files from before it was kept), taken on first use",
     )
 
 
@@ -106,6 +120,16 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
     handle_count: IntProperty(name="Handles", description="Handles at bind")
     handle_signature: StringProperty(description="Vertex groups of the handles at bind")
+    message: StringProperty(
+        name="Message", description="What the live paths (Follow Empties, the stage) last had to say"
+    )
+    bind_stamp: StringProperty(description="Names the last bind: undo and redo restore the one of their state")
+    written_matrix: FloatVectorProperty(
+        size=(4, 4), subtype="MATRIX", default=IDENTITY, description="The object's world matrix at the last write"
+    )
+    probe_indices: IntVectorProperty(size=6, description="Six extreme rest vertices that show a change of space")
+    written_probe: FloatVectorProperty(size=18, description="The probe vertices' positions at the last write")
+    has_written: BoolProperty(default=False, description="written_matrix and written_probe are set")
     bind_time: FloatProperty(name="Bind Time", unit="TIME_ABSOLUTE", precision=3)
     update_time: FloatProperty(name="Update Time", unit="TIME_ABSOLUTE", precision=4)
 

@@ -1,0 +1,496 @@
+"""Real Blender work (issue #10): animation renders, the PC2 bake, object transforms, shared meshes,
+undo, partial weights, seams, library data and the messages of the live paths."""
+
+import bpy
+import numpy as np
+import pytest
+from blender_scene import (
+    activate,
+    core_options,
+    evaluated_positions,
+    parent_in_place,
+    positions,
+    select_in_edit_mode,
+    two_handle_grid,
+)
+from mathutils import Euler, Matrix
+
+
+def move(empty, dz):
+    empty.location.z += dz
+    bpy.context.view_layer.update()
+
+
+def keyframed_lift(empty, frames_and_lifts):
+    """Keyframe the Empty's z at ``{frame: lift above where it is now}`` (two keys: half-way in the middle)."""
+    start = empty.location.z
+    for frame, lift in frames_and_lifts.items():
+        empty.location.z = start + lift
+        empty.keyframe_insert("location", index=2, frame=frame)
+
+
+def tip_of(vertices):
+    return vertices[:, 0] > 0.7
+
+
+# ------------------------------------------------------------------------ 3: the Hook convention
+def test_moving_the_object_with_its_parented_empties_deforms_nothing(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    ob.matrix_world = Matrix.Translation((1.0, 2.0, -0.5)) @ Euler((0.2, 0.1, 0.7)).to_matrix().to_4x4()
+    parent_in_place(empty, ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    ob.matrix_world = Matrix.Translation((-3.0, 0.5, 1.0)) @ Euler((1.1, -0.4, 2.0)).to_matrix().to_4x4()
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)
+    world = ob.matrix_world
+    empty.matrix_world = world @ Matrix.Translation((0.0, 0.0, 0.5)) @ world.inverted() @ empty.matrix_world
+    bpy.context.view_layer.update()  # a lift by 0.5 along the object's own z
+    bpy.ops.object.detail_deform_update()
+    tip = tip_of(vertices)
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.5, atol=1e-5)
+
+
+# ----------------------------------------------------------------------- 1: animation renders
+def render_scene(tmp_path):
+    """A 32x32 Workbench camera looking down on the grid, frames 1 to 3, output into tmp_path."""
+    scene = bpy.context.scene
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    camera.location = (0.0, -4.0, 2.5)
+    camera.rotation_euler = (1.1, 0.0, 0.0)
+    scene.camera = camera
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = 32
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.render.filepath = str(tmp_path / "frame_")
+    return scene
+
+
+def image_pixels(path):
+    image = bpy.data.images.load(str(path))
+    pixels = np.array(image.pixels[:], dtype=np.float32)
+    bpy.data.images.remove(image)
+    return pixels
+
+
+def test_animation_render_shows_every_frame_and_matches_a_still_render(empty_scene, tmp_path):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {1: 0.0, 3: 1.0})
+    ob.detail_deform.live = True
+    scene = render_scene(tmp_path)
+    scene.frame_set(1)
+    seen = {}
+
+    def capture(scene, *_args):
+        seen[scene.frame_current] = positions(ob)
+
+    bpy.app.handlers.render_post.append(capture)
+    try:
+        assert bpy.ops.render.render(animation=True) == {"FINISHED"}
+    finally:
+        bpy.app.handlers.render_post.remove(capture)
+    tip = tip_of(vertices)
+    for frame, lift in ((1, 0.0), (2, 0.5), (3, 1.0)):
+        np.testing.assert_allclose(seen[frame][tip, 2], vertices[tip, 2] + lift, atol=1e-5)
+    animated = {frame: image_pixels(tmp_path / f"frame_{frame:04d}.png") for frame in (1, 3)}
+    assert np.abs(animated[1] - animated[3]).max() > 0.1
+    scene.frame_set(3)
+    scene.render.filepath = str(tmp_path / "still.png")
+    bpy.ops.render.render(write_still=True)
+    np.testing.assert_array_equal(image_pixels(tmp_path / "still.png"), animated[3])
+
+
+# ------------------------------------------------------------------------------- 2: the bake
+def followed_frames(ob, frames):
+    """Return ``{frame: (n, 3) positions}`` that Follow Empties shows at each frame."""
+    ob.detail_deform.live = True
+    shown = {}
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        shown[frame] = positions(ob)
+    return shown
+
+
+def test_bake_writes_a_pc2_that_a_mesh_cache_modifier_plays_back(empty_scene, tmp_path, glue):
+    from deform_addon.core.point_cache import read_pc2
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {2: 0.0, 6: 1.0})
+    followed = followed_frames(ob, range(2, 7))
+    bpy.context.scene.frame_set(4)
+    path = tmp_path / "grid.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=2, frame_end=6) == {"FINISHED"}
+    assert bpy.context.scene.frame_current == 4
+
+    raw = path.read_bytes()
+    assert raw[:12] == b"POINTCACHE2\0"
+    version, n_points = np.frombuffer(raw[12:20], "<i4")
+    start, rate = np.frombuffer(raw[20:28], "<f4")
+    (n_samples,) = np.frombuffer(raw[28:32], "<i4")
+    assert (version, n_points, start, rate, n_samples) == (1, len(vertices), 2.0, 1.0, 5)
+    assert len(raw) == 32 + 5 * len(vertices) * 12
+    _header, samples = read_pc2(path)
+    for number, frame in enumerate(range(2, 7)):
+        np.testing.assert_array_equal(samples[number], followed[frame].astype(np.float32))
+
+    modifier = ob.modifiers[0]
+    assert modifier.type == "MESH_CACHE" and modifier.cache_format == "PC2" and modifier.frame_start == 2
+    assert not ob.detail_deform.live
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # the rest mesh under the cache
+    for frame in range(2, 7):
+        bpy.context.scene.frame_set(frame)
+        np.testing.assert_allclose(evaluated_positions(ob), followed[frame], atol=1e-6)
+
+
+def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {1: 0.0, 3: 1.0})
+    path = tmp_path / "grid.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=1, frame_end=3, add_modifier=False) == {
+        "FINISHED"
+    }
+    assert path.stat().st_size == 32 + 3 * len(ob.data.vertices) * 12 and not len(ob.modifiers)
+    with pytest.raises(RuntimeError, match="Save the .blend first"):
+        bpy.ops.object.detail_deform_bake(filepath="//grid.pc2", frame_start=1, frame_end=3)
+    with pytest.raises(RuntimeError, match="comes before the first"):
+        bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
+    with pytest.raises(RuntimeError, match="Cannot write the bake"):
+        bpy.ops.object.detail_deform_bake(filepath=str(tmp_path / "no" / "such.pc2"), frame_start=1, frame_end=3)
+    assert not (tmp_path / "no").exists()
+
+
+# --------------------------------------------------- 6, 14, 12: reset, apply, topology changes
+def test_reset_and_unbind_switch_following_off_and_say_so(empty_scene, capfd):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.live = True
+    move(empty, 0.4)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    assert not ob.detail_deform.live and ob.detail_deform.is_bound
+    assert "Follow Empties is off now" in capfd.readouterr().out
+    move(empty, 0.2)
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # stays at rest
+
+    ob.detail_deform.live = True
+    move(empty, 0.2)
+    assert not np.allclose(positions(ob), vertices, atol=1e-3)
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
+    assert not ob.detail_deform.live and not ob.detail_deform.is_bound
+    assert "Follow Empties is off now" in capfd.readouterr().out
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_apply_without_handle_rows_keeps_the_shape_and_drops_the_binding(empty_scene, glue):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    ob.detail_deform.handles.clear()
+    assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}
+    assert not ob.detail_deform.is_bound and glue.mesh_data.read_rest(ob.data) is None
+    np.testing.assert_array_equal(positions(ob), shown)
+
+
+@pytest.mark.parametrize("kind", ["SUBSURF", "MIRROR"])
+def test_an_applied_topology_modifier_refuses_reset_unbind_and_bind(empty_scene, kind):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    bpy.ops.object.detail_deform_update()
+    modifier = ob.modifiers.new("Topology", kind)
+    bpy.ops.object.modifier_apply(modifier=modifier.name)
+    assert len(ob.data.vertices) != 441
+    shown = positions(ob)
+    for operator in (
+        bpy.ops.object.detail_deform_reset,
+        bpy.ops.object.detail_deform_unbind,
+        bpy.ops.object.detail_deform_update,
+        bpy.ops.object.detail_deform_bind,
+    ):
+        with pytest.raises(RuntimeError, match="stored rest shape no longer fits"):
+            operator()
+        np.testing.assert_array_equal(positions(ob), shown)
+    assert ob.detail_deform.is_bound
+    assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}  # the way out: keep the shape
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+
+
+# ------------------------------------------------------------------ 5: a mesh shared by objects
+def test_a_linked_duplicate_never_takes_the_rest_shape_away(empty_scene, glue):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    twin = ob.copy()  # what Alt+D makes: the same mesh, the settings copied (bound too)
+    bpy.context.scene.collection.objects.link(twin)
+    twin.location.x += 3.0
+    activate(twin)
+    for operator in (bpy.ops.object.detail_deform_update, bpy.ops.object.detail_deform_bind):
+        with pytest.raises(RuntimeError, match="shares its mesh with Grid, which is bound"):
+            operator()
+    move(empty, 0.3)
+    activate(ob)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    activate(twin)
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}  # only the twin's binding goes
+    assert not twin.detail_deform.is_bound
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+    np.testing.assert_array_equal(positions(ob), shown)
+    with pytest.raises(RuntimeError, match="shares its mesh"):
+        bpy.ops.object.detail_deform_bind()
+    activate(ob)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
+    activate(twin)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # now the twin binds the rest
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+# --------------------------------------------------- 4: Apply Scale / Rotation, Set Origin
+def world_positions(ob):
+    world = np.array(ob.matrix_world)
+    return positions(ob) @ world[:3, :3].T + world[:3, 3]
+
+
+def posed_transformed_grid(scale):
+    ob, empty, vertices = two_handle_grid()
+    ob.matrix_world = Matrix.Translation((0.5, -1.0, 0.2)) @ Euler((0.3, 0.2, 0.9)).to_matrix().to_4x4()
+    ob.scale = scale
+    bpy.context.view_layer.update()
+    empty.location = ob.matrix_world @ Matrix.Translation(vertices[tip_of(vertices)].mean(axis=0)).translation
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.4
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    return ob, empty, vertices
+
+
+@pytest.mark.parametrize("change", ["scale_and_rotation", "origin"])
+def test_applied_transforms_carry_the_rest_along(empty_scene, glue, change):
+    ob, empty, vertices = posed_transformed_grid((2.0, 2.0, 2.0))
+    shown, world_rest = world_positions(ob), np.array(ob.matrix_world)
+    world_rest = vertices @ world_rest[:3, :3].T + world_rest[:3, 3]
+    if change == "origin":
+        bpy.context.scene.cursor.location = (3.0, 1.0, -2.0)
+        bpy.ops.object.origin_set(type="ORIGIN_CURSOR")
+    else:
+        bpy.ops.object.transform_apply(location=False, rotation=True, scale=True)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), shown, atol=1e-4)  # no jump
+    empty.location.z -= 0.4
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-4)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-4)
+
+
+def test_reset_after_an_uneven_apply_scale_writes_the_rest_in_place(empty_scene):
+    ob, empty, vertices = posed_transformed_grid((1.0, 2.5, 0.5))
+    world = np.array(ob.matrix_world)
+    world_rest = vertices @ world[:3, :3].T + world[:3, 3]
+    world_tip = world_positions(ob)[tip_of(vertices)]
+    bpy.ops.object.transform_apply(location=True, rotation=True, scale=True)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # rebinds in the new space, pose kept
+    np.testing.assert_allclose(world_positions(ob)[tip_of(vertices)], world_tip, atol=1e-5)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), world_rest, atol=1e-5)
+
+
+# ------------------------------------------------------------------------- 9: partial weights
+def test_a_partial_weight_blends_the_handle_motion_with_the_free_result(empty_scene, glue):
+    from deform_addon.core import Deformer
+
+    ob, empty, vertices = two_handle_grid()
+    column = np.flatnonzero(np.isclose(vertices[:, 0], 0.6))
+    ob.vertex_groups["tip"].add(column.tolist(), 0.25, "REPLACE")
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.5)
+    bpy.ops.object.detail_deform_update()
+
+    ids = np.full(len(vertices), -1)
+    ids[vertices[:, 0] < -0.7], ids[tip_of(vertices)] = 0, 1  # the column is free in the solve
+    lift = np.eye(4)
+    lift[2, 3] = 0.5
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    rest = vertices.astype(np.float32).astype(np.float64)
+    free_result = Deformer(rest, triangles, ids, **core_options(ob)).deform(np.stack([np.eye(4), lift]))
+    expected = free_result.copy()
+    expected[column] = 0.25 * (rest[column] + [0, 0, 0.5]) + 0.75 * free_result[column]
+    np.testing.assert_allclose(positions(ob), expected, atol=1e-5)
+    assert np.abs(expected[column] - free_result[column]).max() > 1e-3  # the blend shows
+
+
+# ------------------------------------------------------------------------------ 10: seams
+def test_a_split_seam_is_welded_and_stays_closed(empty_scene, capfd):
+    from blender_scene import add_handle, mesh_object
+    from test_core_seams import split_strip
+
+    vertices, triangles, seam, copies = split_strip()
+    ob = mesh_object("Split", vertices, triangles)
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert f"({len(copies)} merged with another at the same place)" in capfd.readouterr().out
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # binding moves nothing
+    move(empty, 0.5)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    np.testing.assert_array_equal(shown[seam], shown[copies])
+    assert shown[seam, 2].min() > 0.1
+    np.testing.assert_allclose(shown[vertices[:, 0] > 0.7, 2], 0.5, atol=1e-5)
+
+
+# ------------------------------------------------------------ 7: Add Handle on a posed mesh
+def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_scene, glue):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.rotation_euler.y = -0.3
+    move(empty, 0.4)
+    bpy.ops.object.detail_deform_update()
+    shown = positions(ob)
+    column = np.flatnonzero(np.isclose(vertices[:, 0], 0.4) | np.isclose(vertices[:, 0], 0.5))
+    select_in_edit_mode(ob, column)
+    assert bpy.ops.object.detail_deform_add_handle() == {"FINISHED"}
+    bpy.ops.object.mode_set(mode="OBJECT")
+    new_empty = ob.detail_deform.handles[-1].empty
+    np.testing.assert_allclose(new_empty.matrix_world.translation, shown[column].mean(axis=0), atol=1e-5)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebinds with the new handle
+    assert np.abs(positions(ob)[column] - shown[column]).max() < 0.02  # not snapped back (0.2 and more)
+    np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+# ------------------------------------------------------------------------ 8: undo and redo
+def test_undo_and_redo_of_a_group_change_and_bind_rebuild_the_binding(empty_scene):
+    from deform_addon.core import Deformer
+
+    ob, _empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    bpy.ops.ed.undo_push(message="Bind")
+    added = np.flatnonzero(np.isclose(vertices[:, 0], 0.6) | np.isclose(vertices[:, 0], 0.7))
+    ob.vertex_groups["tip"].add(added.tolist(), 1.0, "REPLACE")
+    bpy.ops.object.detail_deform_bind()
+    bpy.ops.ed.undo_push(message="Bigger tip and Bind")
+
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    rest = vertices.astype(np.float32).astype(np.float64)
+    lift = np.eye(4)
+    lift[2, 3] = 0.5
+
+    def expected(tip):
+        ids = np.full(len(vertices), -1)
+        ids[vertices[:, 0] < -0.7], ids[tip] = 0, 1
+        return Deformer(rest, triangles, ids, **options).deform(np.stack([np.eye(4), lift]))
+
+    options = core_options(ob)
+
+    def lifted_result():
+        ob = bpy.data.objects["Grid"]  # undo replaced the Python objects
+        activate(ob)
+        empty = bpy.data.objects["tip empty"]
+        empty.location.z += 0.5
+        bpy.context.view_layer.update()
+        assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+        shown = positions(ob)
+        empty.location.z -= 0.5
+        bpy.context.view_layer.update()
+        return shown
+
+    bpy.ops.ed.undo()
+    np.testing.assert_allclose(lifted_result(), expected(tip_of(vertices)), atol=1e-5)
+    bpy.ops.ed.redo()
+    bigger = tip_of(vertices)
+    bigger[added] = True
+    np.testing.assert_allclose(lifted_result(), expected(bigger), atol=1e-5)
+
+
+# ------------------------------------------------------------------------- 11: library data
+def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_scene, tmp_path):
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    library = str(tmp_path / "library.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=library)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(library, link=True) as (source, target):
+        target.objects = ["Grid", "tip empty"]
+    for linked in target.objects:
+        bpy.context.scene.collection.objects.link(linked)
+    override = bpy.data.objects["Grid"].override_create(remap_local_usages=True)
+    assert override.data.library is not None
+    activate(override)
+    cache = tmp_path / "grid.pc2"
+    for operator, arguments in (
+        (bpy.ops.object.detail_deform_bind, {}),
+        (bpy.ops.object.detail_deform_update, {}),
+        (bpy.ops.object.detail_deform_reset, {}),
+        (bpy.ops.object.detail_deform_apply, {}),
+        (bpy.ops.object.detail_deform_unbind, {}),
+        (bpy.ops.object.detail_deform_bake, {"filepath": str(cache), "frame_start": 1, "frame_end": 2}),
+        (bpy.ops.object.detail_deform_import_handles, {"filepath": str(tmp_path / "none.json")}),
+    ):
+        with pytest.raises(RuntimeError, match="comes from the library .*library.blend and cannot be changed"):
+            operator(**arguments)
+    np.testing.assert_array_equal(positions(override), vertices.astype(np.float32))
+    assert override.detail_deform.is_bound and not cache.exists()
+
+
+# ------------------------------------------------------------- 13: messages on the live paths
+def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, capfd):
+    import bmesh  # importable only once bpy is
+
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    settings = ob.detail_deform
+    settings.live = True
+    ob.vertex_groups["tip"].name = "lifted"  # the handle row still names "tip"
+    move(empty, 0.2)
+    assert "the vertex group 'tip' does not exist" in settings.message and settings.live
+
+    settings.handles[1].vertex_group = "lifted"
+    move(empty, 0.1)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"} and settings.message == ""
+    edit = bmesh.new()
+    edit.from_mesh(ob.data)
+    edit.faces.ensure_lookup_table()
+    edit.faces.remove(edit.faces[0])
+    edit.to_mesh(ob.data)
+    edit.free()
+    move(empty, 0.1)
+    assert not settings.live
+    assert settings.message.startswith("Follow Empties switched itself off: The faces of Grid changed")
+
+    settings.handles.clear()
+    settings.live = True
+    assert not settings.live and settings.message.startswith("Follow Empties could not start: Grid has no handles")
+    assert "Follow Empties could not start" in capfd.readouterr().out
+
+
+def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
+    ob, empty, _vertices = two_handle_grid()
+    session = glue.live.LiveSession(ob)
+    ob.vertex_groups["tip"].name = "lifted"
+    move(empty, 0.2)
+    assert session.tick() == "updated"
+    assert any("'tip' does not exist" in warning for warning in session.warnings)
+
+
+def test_an_object_scaled_to_zero_refuses_with_a_sentence(empty_scene):
+    ob, _empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.scale.z = 0.0
+    bpy.context.view_layer.update()
+    with pytest.raises(RuntimeError, match="Grid is scaled to zero along some axis"):
+        bpy.ops.object.detail_deform_update()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
