@@ -6,9 +6,9 @@ For every case of ``benchmarks.scenes.quality_scenes`` (the survey's bar, cactus
 bumpy tubes bent 90 and 150 degrees about the top's centre and twisted 180; a tube 25 radii long bent
 70), in one bpy process, each method on its own fresh object through Blender's own interfaces:
 
-- ours through the operators (bind, Empties posed, ``detail_deform_update``), in four settings: the
-  course (detail size 0, Linear), Auto detail size with Linear, detail size 0 with Rigid, and the
-  add-on's defaults (Auto detail size, Rigid);
+- ours through the operators (bind, Empties posed, ``detail_deform_update``), in three settings: the
+  course (detail size 0, Linear), Auto detail size with Linear (also Live Edit's preview while a
+  handle moves), and the add-on's defaults (Auto detail size, Rigid);
 - Laplacian Deform with a Hook per moving handle, iterations 1 and 3 (as ``bench_vs_laplacian``).
 
 Measured on the evaluated mesh at the full pose (``deform_addon.core.quality``): the largest, 99th and
@@ -31,11 +31,11 @@ from .bench_vs_laplacian import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_nam
 from .meshes import bumpy_grid, lift_transforms, strip_handles
 from .scenes import Case, quality_scenes
 
-#: Our four settings: row name -> ``Object.detail_deform`` values set before Bind.
+#: Our settings: row name -> ``Object.detail_deform`` values set before Bind. (Rigid does not depend
+#: on the detail size; Auto with Linear is also what Live Edit shows while a handle moves.)
 OURS = {
     "ours: course (detail 0, Linear)": COURSE_SETTINGS,
     "ours: Auto detail size, Linear": {"rotations": "LINEAR"},
-    "ours: detail 0, Rigid": {"detail_size_auto": False, "detail_size": 0.0, "rotations": "RIGID"},
     "ours: defaults (Auto, Rigid)": DEFAULT_SETTINGS,
 }
 MOVES = 3
@@ -81,6 +81,20 @@ def quality_markdown(results):
     return "\n".join(lines)
 
 
+def compact_markdown(results):
+    """One row per case, one column per method: ``largest / 99th / 1st pct, folded`` (the README's table)."""
+    methods = list(results[0][1])
+    header = "| case | " + " | ".join(method.replace("ours: ", "") for method in methods) + " |"
+    lines = [header, "| --- |" + " ---: |" * len(methods)]
+    for case, rows in results:
+        cells = [
+            f"{row['largest']:.2f} / {row['p99']:.2f} / {row['p1']:.2f}, {row['folded']}"
+            for row in (rows[method] for method in methods)
+        ]
+        lines.append(f"| {case.mesh.split(' (course')[0]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def verdicts(results):
     """The issue's acceptance figures per case: the defaults' limits and Rigid against the better LD."""
     lines = []
@@ -103,8 +117,6 @@ def budgets(sizes=(40000, 160000)):
         vertices, triangles = bumpy_grid(size)
         case = Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
         for method, values in OURS.items():
-            if method == "ours: detail 0, Rigid":
-                continue
             run = blender_bench.measure_ours(case, 7, settings_values=values, method=method)
             rows.append(
                 {"case": case.mesh, "vertices": case.n_vertices, **{k: run[k] for k in ("method", "bind_s", "move_ms")}}
@@ -134,11 +146,16 @@ def pictures(results, out_dir):
     """One sheet per case: rest, the course, the defaults, Laplacian Deform (3 iterations)."""
     from scripts import render
 
-    shown = ["ours: course (detail 0, Linear)", "ours: defaults (Auto, Rigid)", laplacian_name(3)]
+    shown = {
+        "ours: course (detail 0, Linear)": "the course",
+        "ours: defaults (Auto, Rigid)": "ours, defaults",
+        laplacian_name(3): "Laplacian Deform, 3 it",
+    }
     for index, (case, rows) in enumerate(results):
         ob = blender_bench.new_mesh_object(f"picture {index}", case.vertices, case.triangles)
         shapes = [case.vertices] + [rows[method]["positions"] for method in shown]
-        labels = ["rest S"] + [f"{method}: stretch {rows[method]['largest']:.2f}" for method in shown]
+        labels = ["rest S"]
+        labels += [f"{name}\nlargest stretch {rows[method]['largest']:.2f}" for method, name in shown.items()]
         paths = [out_dir / "frames" / f"quality_case{index}_{k}.png" for k in range(len(shapes))]
         render.render_positions(ob, shapes, paths, resolution=(360, 360))
         slug = case.mesh.split(" (")[0].replace(" ", "_")
@@ -179,6 +196,10 @@ def main(argv=None):
         f"Machine: {machine}.",
         "",
         quality_markdown(results),
+        "",
+        "Compact (largest / 99th / 1st percentile edge-length ratio, folded triangles):",
+        "",
+        compact_markdown(results),
         "",
         verdicts(results),
     ]
