@@ -17,7 +17,7 @@ largest handle miss (in box diagonals) and the median time per update over three
 speed budgets of the quality modes on bumpy grids of 40k and 160k vertices (2 handles).
 
 Outputs in ``--out``: ``quality.md`` (machine, date, both tables), ``quality.json`` and one picture per
-case, ``quality_<case>.png`` (rest, the course, the defaults, Laplacian Deform 3 iterations).
+case, ``large_motion_<case>.png`` (rest, the course, the defaults, Laplacian Deform 3 iterations).
 """
 
 import argparse
@@ -159,7 +159,7 @@ def pictures(results, out_dir):
         paths = [out_dir / "frames" / f"quality_case{index}_{k}.png" for k in range(len(shapes))]
         render.render_positions(ob, shapes, paths, resolution=(360, 360))
         slug = case.mesh.split(" (")[0].replace(" ", "_")
-        sheet = render.contact_sheet(paths, labels, out_dir / f"quality_{slug}.png", title=case.mesh)
+        sheet = render.contact_sheet(paths, labels, out_dir / f"large_motion_{slug}.png", title=case.mesh)
         blender_bench.remove_objects([ob])
         print(f"picture {sheet}", flush=True)
 
