@@ -161,3 +161,31 @@ def test_add_handle_row_takes_the_active_vertex_group(empty_scene):
     assert bpy.ops.object.detail_deform_add_handle_row() == {"FINISHED"}
     item = ob.detail_deform.handles[0]
     assert item.vertex_group == "second" and item.empty is None
+
+
+def test_detail_size_auto_at_bind_and_a_hand_chosen_size_rebinds(bent_grid, glue):
+    from deform_addon.core.smooth_rest import default_detail_size
+
+    ob, empty, vertices = bent_grid
+    settings = ob.detail_deform
+    assert settings.detail_size_auto and settings.detail_size == 0.0  # chosen at Bind
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    deformer = glue.binding.ensure_binding(ob).deformer
+    ob.data.calc_loop_triangles()
+    triangles = np.array([t.vertices[:] for t in ob.data.loop_triangles])
+    auto = default_detail_size(vertices.astype(np.float32).astype(np.float64), triangles)
+    assert settings.detail_size == pytest.approx(auto, rel=1e-6) and deformer.detail_size == settings.detail_size
+
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    settings.rotations = "LINEAR"  # shows at once
+    before = positions(ob)
+    settings.detail_size = 0.3  # by hand: Auto goes off, the object rebinds and shows the new result
+    assert not settings.detail_size_auto
+    rebound = glue.binding.ensure_binding(ob).deformer
+    assert rebound is not deformer and rebound.detail_size == pytest.approx(0.3)
+    assert not np.allclose(positions(ob), before, atol=1e-5)
+    settings.detail_size_auto = True  # back to Auto: the next use rebinds with the mesh's size
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert glue.binding.ensure_binding(ob).deformer.detail_size == pytest.approx(auto, rel=1e-6)
+    np.testing.assert_allclose(positions(ob), before, atol=1e-6)

@@ -151,3 +151,29 @@ def test_main_returns_the_status_in_process(tmp_path, capsys):
     assert main([str(tmp_path / "missing.off"), "--sel", "a.sel", "-o", str(tmp_path / "out.off")]) == 2
     captured = capsys.readouterr()
     assert captured.err.startswith("error: Cannot read mesh") and captured.out == ""
+
+
+def test_detail_size_and_rotations_flags_give_the_core_result(tmp_path):
+    from deform_addon.core import Deformer
+    from deform_addon.core.smooth_rest import default_detail_size
+
+    mesh, sel, pose = SURVEY_SCENARIOS["bar"]
+    V, F, labels, T = survey_inputs("bar")
+    ids = np.array([0, -1, 1])[labels]
+    expected = {
+        ("auto", "rigid"): Deformer(V, F, ids, detail_size=default_detail_size(V, F), rotations="rigid"),
+        ("0.5", "linear"): Deformer(V, F, ids, detail_size=0.5),
+    }
+    for (size, rotations), deformer in expected.items():
+        out = tmp_path / f"bar-{size}-{rotations}.off"
+        process = run_cli(mesh, "--sel", sel, "--def", pose, "-o", out, "--detail-size", size, "--rotations", rotations)
+        assert process.returncode == 0, process.stderr
+        np.testing.assert_allclose(read_mesh(out)[0], deformer.deform(np.stack([np.eye(4), T])), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "big"])
+def test_a_bad_detail_size_is_a_usage_error(value, capsys):
+    mesh, sel, _ = SURVEY_SCENARIOS["bar"]
+    assert main([str(mesh), "--sel", str(sel), "-o", "x.off", "--detail-size", value]) == 2
+    error = capsys.readouterr().err
+    assert "--detail-size" in error and "Traceback" not in error
