@@ -8,7 +8,10 @@ every R_i to its one-ring (local) and solves ``K_ff p_f = b_f - K_fc p_c`` for t
 
 The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of Horn's symmetric
 4x4 matrix of the one-ring's covariance, found by a few power iterations that start from the last
-step's quaternion (rotations change little from step to step). All of it runs on ``(k, n)`` arrays:
+step's quaternion (rotations change little from step to step). The one-ring's spokes of a surface
+are nearly coplanar, so the vertex normal joins them as one more spoke, which makes the fit full
+rank. The first step can be given its rotations instead (the deformer blends the handles' rotations),
+so that a start that pinched (a linear twist) is not fitted. All of it runs on ``(k, n)`` arrays:
 two sparse products, a dozen array passes and one triangular solve per step.
 """
 
@@ -72,7 +75,6 @@ class RigidRefinement:
             @ sp.csr_matrix((np.ones(len(i)), (np.arange(len(i)), i)), shape=(len(i), n))
             / 2
         )
-        self._quaternions = None
 
     def refine(self, free_t, fixed_t, iterations, start_free=None, start_fixed=None):
         """Return the ``(3, n_f)`` free positions after ``iterations`` steps.
@@ -85,27 +87,28 @@ class RigidRefinement:
         p = np.hstack([free_t, fixed_t[:, self.fixed_used]]).astype(np.float64)
         n_free = len(self.free)
         fixed_part = self._coupling @ p[:, n_free:].T  # K_fc p_c, (n_f, 3)
-        self._quaternions = None
+        quaternions = None
         if start_free is not None:
-            self._quaternions = np.hstack([start_free, start_fixed[:, self.fixed_used]])
+            quaternions = np.hstack([start_free, start_fixed[:, self.fixed_used]])
         for step in range(iterations):
-            if step == 0 and self._quaternions is not None:
-                rotations = _rotation_matrices(self._quaternions)
+            if step == 0 and quaternions is not None:
+                rotations = _rotation_matrices(quaternions)
             else:
-                rotations = self._fit_rotations(p)
+                rotations, quaternions = self._fit_rotations(p, quaternions)
             right = self._right_side(rotations)
             p[:, :n_free] = self.factor.solve(right[:n_free] - fixed_part).T
         return p[:, :n_free]
 
-    def _fit_rotations(self, p):
-        """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``."""
+    def _fit_rotations(self, p, quaternions):
+        """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``,
+        and their ``(4, n)`` quaternions; quaternions: the last step's, to start from, or None."""
         n = p.shape[1]
         # C_i = sum_j w_ij e_ij (p_i - p_j)^T = spoke_sum_i p_i^T - sum_j w_ij e_ij p_j^T
         neighbour_terms = (self._spokes_by_neighbour @ p.T).reshape(3, n, 3)  # [a, i, b]
         covariance = self._spoke_sum[:, None, :] * p[None, :, :] - neighbour_terms.transpose(0, 2, 1)
         covariance += (self._normal_weight * self._rest_normals)[:, None, :] * self._normals(p)[None, :, :]
         horn = _horn_matrix(covariance)
-        q = self._quaternions
+        q = quaternions
         steps = POWER_STEPS
         if q is None:
             q = np.zeros((4, n))
@@ -115,8 +118,7 @@ class RigidRefinement:
         for _ in range(steps):
             q = np.einsum("abn,bn->an", horn, q) + shift * q
             q /= np.sqrt((q * q).sum(axis=0))
-        self._quaternions = q
-        return _rotation_matrices(q)
+        return _rotation_matrices(q), q
 
     def _right_side(self, rotations):
         """Return ``b``, ``(n, 3)``: ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij``."""
