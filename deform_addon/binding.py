@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from . import mesh_data
+from . import log, mesh_data
 from .core import Deformer
 from .core.point_cache import PC2Writer
 from .core.seams import weld
@@ -239,6 +239,25 @@ def take_bind_pose(item, empty, object_world, empty_world=None):
     item.bind_empty = empty
 
 
+def take_new_bind_poses(ob):
+    """Give every Empty of ob's handles that has no bind pose yet its current place as bind pose.
+
+    The one place that takes bind poses for ``handle_transforms``: Bind runs it, and so does assigning
+    an Empty to a handle of a bound object (the property's update) and ``ensure_binding``. An Empty
+    new to its handle thus starts from where it is; handles whose Empty is unchanged keep theirs.
+    """
+    for item in ob.detail_deform.handles:
+        empty = empty_in_scene(item.empty)
+        if empty is not None and item.bind_empty != empty:
+            take_bind_pose(item, empty, ob.matrix_world)
+
+
+def empty_assigned(ob):
+    """A handle of ob got another Empty: on a bound object it starts from where it is now."""
+    if ob.detail_deform.is_bound:
+        take_new_bind_poses(ob)
+
+
 def _as_blender_matrix(matrix):
     """Return a 4x4 matrix (numpy or mathutils) as a ``mathutils.Matrix`` (what a matrix property takes)."""
     return Matrix([tuple(map(float, row)) for row in np.asarray(matrix, dtype=np.float64)])
@@ -250,9 +269,10 @@ def handle_transforms(ob, depsgraph=None):
     For an Empty E, as for Blender's Hook modifier: ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1
     @ ob_bind``, with ``ob_bind`` the object's world matrix when ``E_bind`` was taken, so moving the
     object together with its Empties deforms nothing. A handle with no Empty (or one deleted since)
-    is a fixed anchor, the identity. An Empty assigned after bind starts from where it is now (its
-    bind pose is taken on first use). depsgraph: read the evaluated matrices from it (the frame
-    handler's, which during an animation render is the render's).
+    is a fixed anchor, the identity, and so is an Empty without its bind pose yet (it starts from where
+    it is: ``take_new_bind_poses``). Only reads: the bind matrices are written by ``take_new_bind_poses``.
+    depsgraph: read the evaluated matrices from it (the frame handler's, which during an animation
+    render is the render's).
     """
     world = world_matrix(ob, depsgraph)
     world_inverse = inverted(world, ob.name)
@@ -260,15 +280,13 @@ def handle_transforms(ob, depsgraph=None):
     transforms = np.repeat(np.eye(4)[None], len(handles), axis=0)
     for h, item in enumerate(handles):
         empty = empty_in_scene(item.empty)
-        if empty is None:
+        if empty is None or item.bind_empty != empty:
             continue
         current = world_matrix(empty, depsgraph)
-        if item.bind_empty != empty:
-            take_bind_pose(item, empty, world, current)
         bound = np.array(item.bind_matrix, dtype=np.float64)
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
         if not object_bound.any():  # bound before the object's matrix was kept: it is the one now
-            item.bind_object_matrix, object_bound = _as_blender_matrix(world), world
+            object_bound = world
         if not (np.array_equal(current, bound) and np.array_equal(world, object_bound)):  # unmoved: exactly I
             transforms[h] = world_inverse @ current @ inverted(bound, f"The bind pose of {empty.name}") @ object_bound
     return transforms
@@ -345,10 +363,7 @@ def bind(ob, progress=None):
 
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
-    for item in settings.handles:
-        empty = empty_in_scene(item.empty)
-        if empty is not None and item.bind_empty != empty:
-            take_bind_pose(item, empty, ob.matrix_world)
+    take_new_bind_poses(ob)
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
@@ -394,6 +409,8 @@ def ensure_binding(ob):
     binding = _bindings.get(_key(ob))
     if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
         binding = bind(ob)
+    else:
+        take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
     return binding
 
 
@@ -557,12 +574,12 @@ def show_stage_after_change(ob, context):
 def tell(ob, sentence):
     """Show a sentence of a path that has no operator report (a handler, a property) in ob's panel.
 
-    Printed to the console too; an empty sentence clears the panel's line. Written only when it
+    Logged as a warning too (the console shows it); an empty sentence clears the panel's line. Written only when it
     changes, so a handler does not trigger itself again.
     """
     settings = ob.detail_deform
     if sentence:
-        print(f"Detail Deform: {ob.name}: {sentence}")
+        log.warning("Detail Deform: %s: %s", ob.name, sentence)
     if settings.message != sentence:
         settings.message = sentence
 
@@ -619,7 +636,7 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
         scene.frame_set(frame_before[0], subframe=frame_before[1])
     if add_modifier:
         _add_cache_modifier(ob, filepath, frame_start)
-        ob.detail_deform.live = False
+        ob.detail_deform.follow_empties = False
         reset(ob)
     return path
 
@@ -658,8 +675,8 @@ def reset(ob):
     if follow_space_change(ob):
         rest = mesh_data.read_rest(ob.data)
     settings = ob.detail_deform
-    was_following = settings.live
-    settings.live = False  # else the next frame or Empty move deforms it again
+    was_following = settings.follow_empties
+    settings.follow_empties = False  # else the next frame or Empty move deforms it again
     mesh_data.write_positions(ob.data, rest)
     if settings.is_bound:
         remember_space(ob, rest)
@@ -687,7 +704,7 @@ def _drop_binding(ob):
     if not other_bound_users(ob):
         mesh_data.drop_rest(ob.data)
     settings.is_bound = False
-    settings.live = False
+    settings.follow_empties = False
     for item in settings.handles:
         item.bind_empty = None
 
@@ -716,11 +733,11 @@ def apply(ob):
     _drop_binding(ob)
 
 
-# ------------------------------------------------------------------------------ live switch
-def live_switched(ob, context):
-    """The live switch changed: bind on switching on if needed (and switch off again on failure)."""
+# --------------------------------------------------------------------------- Follow Empties
+def follow_empties_switched(ob, context):
+    """Follow Empties changed: bind on switching on if needed (and switch off again on failure)."""
     settings = ob.detail_deform
-    if not settings.live:
+    if not settings.follow_empties:
         return
     tell(ob, "")
     try:
@@ -728,14 +745,14 @@ def live_switched(ob, context):
             bind(ob)
         update(ob)
     except ValueError as error:
-        settings.live = False
+        settings.follow_empties = False
         tell(ob, f"Follow Empties could not start: {error}")
     else:
         tell_warnings(ob)
 
 
-def follow_live_objects(scene, depsgraph=None, preview=False):
-    """Update every live, bound mesh object of scene whose Empties moved (the persistent handlers).
+def update_followers(scene, depsgraph=None, preview=False):
+    """Update every bound mesh object of scene that follows its Empties, where they moved (the persistent handlers).
 
     depsgraph: the handler's; during an animation render it is the only one at the rendered frame.
     preview: an object with Rigid rotations whose handles moved gets the fast linear result (the
@@ -747,7 +764,7 @@ def follow_live_objects(scene, depsgraph=None, preview=False):
         if ob.type != "MESH" or ob.mode == "EDIT":
             continue
         settings = ob.detail_deform
-        if not (settings.live and settings.is_bound):
+        if not (settings.follow_empties and settings.is_bound):
             continue
         try:
             if preview and settings.rotations == "RIGID" and handles_moved(ob, depsgraph):
@@ -755,7 +772,7 @@ def follow_live_objects(scene, depsgraph=None, preview=False):
             else:
                 update(ob, only_if_changed=True, depsgraph=depsgraph)
         except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
-            settings.live = False
+            settings.follow_empties = False
             tell(ob, f"Follow Empties switched itself off: {error}")
         else:
             tell_warnings(ob)

@@ -47,10 +47,16 @@ def _edit_detail_size(settings, context):
     _redraw_stage(settings, context)
 
 
-def _toggle_live(settings, context):
+def _assign_empty(item, context):
     from . import binding
 
-    binding.live_switched(settings.id_data, context)
+    binding.empty_assigned(item.id_data)
+
+
+def _toggle_follow_empties(settings, context):
+    from . import binding
+
+    binding.follow_empties_switched(settings.id_data, context)
 
 
 class DetailDeformHandle(bpy.types.PropertyGroup):
@@ -65,6 +71,7 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
         name="Empty",
         type=bpy.types.Object,
         description="The object whose motion moves the handle; none keeps the handle fixed at rest",
+        update=_assign_empty,
     )
     bind_matrix: FloatVectorProperty(
         name="Bind Matrix", size=(4, 4), subtype="MATRIX", description="The Empty's world matrix at bind"
@@ -77,12 +84,12 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
         size=(4, 4),
         subtype="MATRIX",
         description="The mesh object's world matrix when bind_matrix was taken (as a Hook keeps it); "
-        "all zero: not taken yet (files from before it was kept), taken on first use",
+        "all zero: not taken (files from before it was kept), the object's current matrix is used",
     )
 
 
 class DetailDeformSettings(bpy.types.PropertyGroup):
-    """The binding of one mesh object: handles, the stage shown, the live switch and the status."""
+    """The binding of one mesh object: handles, the stage shown, Follow Empties and the status."""
 
     handles: CollectionProperty(type=DetailDeformHandle)
     active_handle_index: IntProperty(name="Active Handle")
@@ -108,11 +115,11 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
         update=_redraw_stage,
     )
     rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default="RIGID", update=_redraw_stage)
-    live: BoolProperty(
-        name="Live",
+    follow_empties: BoolProperty(
+        name="Follow Empties",
         description="Follow the Empties on every change and frame, like a modifier (the object must be bound)",
         default=False,
-        update=_toggle_live,
+        update=_toggle_follow_empties,
     )
     is_bound: BoolProperty(name="Bound", default=False)
     vertex_count: IntProperty(name="Vertices", description="Vertex count at bind")

@@ -46,7 +46,7 @@ def draw_detail_deform(layout, ob):
     column.enabled = settings.is_bound
     row = column.row(align=True)
     row.operator("object.detail_deform_live", text="Live Edit", icon="PLAY")
-    row.prop(settings, "live", text="Follow Empties", toggle=True, icon="AUTO")
+    row.prop(settings, "follow_empties", text="Follow Empties", toggle=True, icon="AUTO")
     column.prop(settings, "stage")
     row = column.row(align=True)
     row.operator("object.detail_deform_update", icon="FILE_REFRESH")

@@ -18,7 +18,7 @@ def move(empty, dz):
 
 def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
-    session = glue.live.LiveSession(ob)  # binds on start
+    session = glue.live_edit.LiveSession(ob)  # binds on start
     assert ob.detail_deform.is_bound
     assert session.tick() == "updated"  # the first tick shows the current pose
     assert session.tick() == "idle"  # nothing moved
@@ -33,7 +33,7 @@ def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
 def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
     ob.detail_deform.rotations = "LINEAR"
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     move(empty, 0.4)
     session.tick()
     kept = positions(ob)
@@ -42,7 +42,7 @@ def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, g
     assert not np.allclose(kept, vertices)
 
     ob.detail_deform.rotations = "RIGID"  # a linear preview still showing becomes the rigid result
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     move(empty, 0.3)
     assert session.tick() == "updated"
     preview = positions(ob)
@@ -56,7 +56,7 @@ def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, g
 def test_rigid_live_edit_previews_linear_while_moving_and_settles_rigid(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
     assert ob.detail_deform.rotations == "RIGID"  # the default
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     now = [100.0]
     session.clock = lambda: now[0]
     session.tick()
@@ -68,7 +68,7 @@ def test_rigid_live_edit_previews_linear_while_moving_and_settles_rigid(scene_wi
     np.testing.assert_allclose(preview, linear, atol=1e-6)  # the preview is the linear result
     now[0] += 0.1
     assert session.tick() == "idle"  # not rested long enough
-    now[0] += glue.live.SETTLE_SECONDS
+    now[0] += glue.live_edit.SETTLE_SECONDS
     assert session.tick() == "updated"
     settled = positions(ob)
     assert session.tick() == "idle"
@@ -83,7 +83,7 @@ def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_hand
     move(empty, 0.2)
     bpy.ops.object.detail_deform_update()
     before = positions(ob)
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     move(empty, 0.5)
     assert session.tick() == "updated"
     session.cancel()
@@ -92,7 +92,7 @@ def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_hand
 
 def test_session_ends_cleanly_when_the_object_is_deleted(scene_with_handle, glue):
     ob, _empty, _vertices = scene_with_handle
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     bpy.data.objects.remove(ob)
     assert "is gone" in session.tick()
     session.cancel()  # nothing to restore, no error
@@ -100,7 +100,7 @@ def test_session_ends_cleanly_when_the_object_is_deleted(scene_with_handle, glue
 
 def test_session_ends_on_edit_mode(scene_with_handle, glue):
     ob, _empty, _vertices = scene_with_handle
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     bpy.ops.object.mode_set(mode="EDIT")
     assert "Edit Mode" in session.tick()
     session.cancel()  # refuses to write into an edited mesh, without error
@@ -109,7 +109,7 @@ def test_session_ends_on_edit_mode(scene_with_handle, glue):
 
 def test_session_ends_when_another_file_is_loaded(scene_with_handle, glue, tmp_path):
     ob, _empty, _vertices = scene_with_handle
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
@@ -128,7 +128,7 @@ def test_live_operator_runs_one_update_without_a_window(scene_with_handle):
 def test_session_never_writes_into_an_object_that_replaced_its_own(scene_with_handle, glue):
     """What undo does to IDs (headless Blender has no undo stack): a new object under the same name."""
     ob, _empty, vertices = scene_with_handle
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     bpy.data.objects.remove(ob)
     stranger = mesh_object("Grid", vertices, grid()[1])
     assert stranger.name == "Grid"
@@ -141,7 +141,7 @@ def test_live_switch_follows_empties_and_animation(scene_with_handle):
     ob, empty, vertices = scene_with_handle
     bpy.ops.object.detail_deform_bind()
     tip = vertices[:, 0] > 0.7
-    ob.detail_deform.live = True
+    ob.detail_deform.follow_empties = True
     move(empty, 0.25)  # depsgraph_update_post
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
 
@@ -155,12 +155,12 @@ def test_live_switch_follows_empties_and_animation(scene_with_handle):
     scene.frame_set(1)
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
 
-    ob.detail_deform.live = False
+    ob.detail_deform.follow_empties = False
     move(empty, 0.5)
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.25, atol=1e-5)
 
 
 def test_live_switch_on_an_unbound_object_binds_it(scene_with_handle):
     ob, _empty, _vertices = scene_with_handle
-    ob.detail_deform.live = True
-    assert ob.detail_deform.is_bound and ob.detail_deform.live
+    ob.detail_deform.follow_empties = True
+    assert ob.detail_deform.is_bound and ob.detail_deform.follow_empties

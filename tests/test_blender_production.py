@@ -80,7 +80,7 @@ def test_animation_render_shows_every_frame_and_matches_a_still_render(empty_sce
     ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
     keyframed_lift(empty, {1: 0.0, 3: 1.0})
-    ob.detail_deform.live = True
+    ob.detail_deform.follow_empties = True
     scene = render_scene(tmp_path)
     scene.frame_set(1)
     seen = {}
@@ -107,7 +107,7 @@ def test_animation_render_shows_every_frame_and_matches_a_still_render(empty_sce
 # ------------------------------------------------------------------------------- 2: the bake
 def followed_frames(ob, frames):
     """Return ``{frame: (n, 3) positions}`` that Follow Empties shows at each frame."""
-    ob.detail_deform.live = True
+    ob.detail_deform.follow_empties = True
     shown = {}
     for frame in frames:
         bpy.context.scene.frame_set(frame)
@@ -140,7 +140,7 @@ def test_bake_writes_a_pc2_that_a_mesh_cache_modifier_plays_back(empty_scene, tm
 
     modifier = ob.modifiers[0]
     assert modifier.type == "MESH_CACHE" and modifier.cache_format == "PC2" and modifier.frame_start == 2
-    assert not ob.detail_deform.live
+    assert not ob.detail_deform.follow_empties
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # the rest mesh under the cache
     for frame in range(2, 7):
         bpy.context.scene.frame_set(frame)
@@ -169,19 +169,19 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
 def test_reset_and_unbind_switch_following_off_and_say_so(empty_scene, capfd):
     ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
-    ob.detail_deform.live = True
+    ob.detail_deform.follow_empties = True
     move(empty, 0.4)
     assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
-    assert not ob.detail_deform.live and ob.detail_deform.is_bound
+    assert not ob.detail_deform.follow_empties and ob.detail_deform.is_bound
     assert "Follow Empties is off now" in capfd.readouterr().out
     move(empty, 0.2)
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # stays at rest
 
-    ob.detail_deform.live = True
+    ob.detail_deform.follow_empties = True
     move(empty, 0.2)
     assert not np.allclose(positions(ob), vertices, atol=1e-3)
     assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
-    assert not ob.detail_deform.live and not ob.detail_deform.is_bound
+    assert not ob.detail_deform.follow_empties and not ob.detail_deform.is_bound
     assert "Follow Empties is off now" in capfd.readouterr().out
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
 
@@ -447,16 +447,16 @@ def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_sce
 
 
 # ------------------------------------------------------------- 13: messages on the live paths
-def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, capfd):
+def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, caplog):
     import bmesh  # importable only once bpy is
 
     ob, empty, _vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
     settings = ob.detail_deform
-    settings.live = True
+    settings.follow_empties = True
     ob.vertex_groups["tip"].name = "lifted"  # the handle row still names "tip"
     move(empty, 0.2)
-    assert "the vertex group 'tip' does not exist" in settings.message and settings.live
+    assert "the vertex group 'tip' does not exist" in settings.message and settings.follow_empties
 
     settings.handles[1].vertex_group = "lifted"
     move(empty, 0.1)
@@ -468,18 +468,20 @@ def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, capfd):
     edit.to_mesh(ob.data)
     edit.free()
     move(empty, 0.1)
-    assert not settings.live
+    assert not settings.follow_empties
     assert settings.message.startswith("Follow Empties switched itself off: The faces of Grid changed")
 
     settings.handles.clear()
-    settings.live = True
-    assert not settings.live and settings.message.startswith("Follow Empties could not start: Grid has no handles")
-    assert "Follow Empties could not start" in capfd.readouterr().out
+    settings.follow_empties = True
+    assert not settings.follow_empties
+    assert settings.message.startswith("Follow Empties could not start: Grid has no handles")
+    logged = [record for record in caplog.records if "Follow Empties could not start" in record.getMessage()]
+    assert logged and logged[0].name.endswith("detail_deform.deform_addon")  # the extension's one logger
 
 
 def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
     ob, empty, _vertices = two_handle_grid()
-    session = glue.live.LiveSession(ob)
+    session = glue.live_edit.LiveSession(ob)
     ob.vertex_groups["tip"].name = "lifted"
     move(empty, 0.2)
     assert session.tick() == "updated"

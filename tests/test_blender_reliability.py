@@ -78,14 +78,37 @@ def test_deleted_empty_is_a_fixed_anchor(empty_scene):
     np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # both handles at rest again
 
 
-def test_deleted_vertex_group_rebinds_without_it_and_says_so(empty_scene):
+def test_deleted_vertex_group_rebinds_without_it_and_says_so(empty_scene, capfd):
     ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
+    capfd.readouterr()
     ob.vertex_groups.remove(ob.vertex_groups["tip"])
     empty.location.z += 0.5
     bpy.context.view_layer.update()
-    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # reports "does not exist" as a warning
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert "Handle 2: the vertex group 'tip' does not exist." in capfd.readouterr().out  # the operator's warning
     np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # only the fixed strip holds it
+
+
+def test_an_empty_assigned_after_bind_starts_from_where_it_is(empty_scene):
+    ob, empty, vertices = two_handle_grid()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    anchor = bpy.data.objects.new("Anchor", None)
+    bpy.context.scene.collection.objects.link(anchor)
+    anchor.location = (-1.0, 0.0, 0.3)
+    bpy.context.view_layer.update()
+    fixed = ob.detail_deform.handles[0]
+    fixed.empty = anchor  # the row's update takes the bind pose: nothing jumps
+    assert fixed.bind_empty == anchor
+    np.testing.assert_array_equal(np.array(fixed.bind_matrix), np.array(anchor.matrix_world))
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)
+
+    anchor.location.z += 0.25
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    held = vertices[:, 0] < -0.7
+    np.testing.assert_allclose(positions(ob)[held], vertices[held] + [0.0, 0.0, 0.25], atol=1e-5)
 
 
 def test_emptied_group_and_handle_without_group_are_reported(empty_scene, glue):

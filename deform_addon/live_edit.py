@@ -1,4 +1,4 @@
-"""Live editing: the modal operator of the design, and the persistent handlers of the live switch.
+"""Live Edit: the modal operator that deforms while the Empties move, until Enter keeps or Esc restores.
 
 ``LiveSession`` holds the per-tick work as plain methods, so tests call them directly (in background
 mode Blender runs ``execute`` and never ``modal``). The modal refers to its object by name and looks
@@ -8,16 +8,9 @@ it up on every tick, so undo, redo, deletion and file loads never leave it holdi
 import time
 
 import bpy
-from bpy.app.handlers import persistent
 
-from . import binding, mesh_data
-
-#: Increased on every file load, so a session knows the file it started in is gone.
-_file_generation = [0]
-
-#: With Rigid rotations, Live Edit shows the linear result while a handle moves, and the rigid one
-#: once no handle has moved for this long (seconds).
-SETTLE_SECONDS = 0.25
+from . import binding, handlers, mesh_data
+from .handlers import SETTLE_SECONDS
 
 
 class LiveSession:
@@ -38,7 +31,7 @@ class LiveSession:
         self.object_name = ob.name
         self.session_uid = ob.session_uid
         self.before = mesh_data.read_positions(ob.data).copy()
-        self.generation = _file_generation[0]
+        self.generation = handlers.file_generation()
         self.updates = 0
         self.last_update_seconds = 0.0
         self.moved_at = None
@@ -46,7 +39,7 @@ class LiveSession:
 
     def object(self):
         """Return the session's object, or None if it was deleted, renamed away or the file changed."""
-        if self.generation != _file_generation[0]:
+        if self.generation != handlers.file_generation():
             return None
         ob = bpy.data.objects.get(self.object_name)
         return ob if ob is not None and ob.session_uid == self.session_uid else None
@@ -196,68 +189,4 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             context.area.header_text_set(text)
 
 
-@persistent
-def _on_depsgraph_update(scene, depsgraph):
-    if depsgraph.id_type_updated("OBJECT"):
-        binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
-    if any(update.is_updated_transform for update in depsgraph.updates):
-        preview = not bpy.app.background  # an Empty dragged in the viewport: linear until it rests
-        if binding.follow_live_objects(scene, depsgraph, preview=preview):
-            _last_preview[0] = time.monotonic()
-            if not bpy.app.timers.is_registered(_settle_followers):
-                bpy.app.timers.register(_settle_followers, first_interval=SETTLE_SECONDS)
-
-
-#: When Follow Empties last wrote a linear preview (time.monotonic()).
-_last_preview = [0.0]
-
-
-def _settle_followers():
-    """Timer: once no Empty has moved for ``SETTLE_SECONDS``, write the rigid results of the previews."""
-    waited = time.monotonic() - _last_preview[0]
-    if waited < SETTLE_SECONDS:
-        return SETTLE_SECONDS - waited
-    scene = bpy.context.scene
-    if scene is not None:
-        binding.follow_live_objects(scene)
-    return None
-
-
-@persistent
-def _on_frame_change(scene, depsgraph=None):
-    binding.follow_live_objects(scene, depsgraph)  # the render's depsgraph during an animation render
-
-
-@persistent
-def _on_load_pre(*_args):
-    _file_generation[0] += 1
-    binding.forget_all()
-
-
-@persistent
-def _on_undo_or_redo(*_args):
-    binding.forget_everything_shown()  # the restored meshes show older data: write the next update
-
-
-HANDLERS = (
-    (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
-    (bpy.app.handlers.frame_change_post, _on_frame_change),
-    (bpy.app.handlers.load_pre, _on_load_pre),
-    (bpy.app.handlers.undo_post, _on_undo_or_redo),
-    (bpy.app.handlers.redo_post, _on_undo_or_redo),
-)
-
 CLASSES = (OBJECT_OT_detail_deform_live,)
-
-
-def register():
-    for handler_list, function in HANDLERS:
-        if function not in handler_list:
-            handler_list.append(function)
-
-
-def unregister():
-    for handler_list, function in HANDLERS:
-        if function in handler_list:
-            handler_list.remove(function)
-
