@@ -1,11 +1,10 @@
-"""The add-on's operators (``bpy.ops.object.detail_deform_*``): thin wrappers over ``binding``."""
+"""The add-on's operators (``bpy.ops.object.detail_deform_*``): thin wrappers over ``binding`` and ``handles``."""
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
-from mathutils import Matrix, Vector
 
-from . import binding
+from . import binding, handles
 
 
 class _ObjectOperator:
@@ -177,19 +176,12 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
         bpy.ops.object.mode_set(mode="OBJECT")
         try:
             indices = np.flatnonzero(selected)
-            group = ob.vertex_groups.new(name=f"Handle {number}")
-            group.add(indices.tolist(), 1.0, "REPLACE")
-            positions = np.empty(len(ob.data.vertices) * 3, dtype=np.float32)
-            ob.data.vertices.foreach_get("co", positions)
-            chosen = positions.reshape(-1, 3)[indices]
-            empty = new_empty(ob, f"{ob.name} {group.name}", chosen)
-            item = ob.detail_deform.handles.add()
-            item.vertex_group, item.empty = group.name, empty
-            binding.pose_new_handle(ob, item, empty, indices)  # on a posed mesh: stay where shown
+            item = handles.new_handle(ob, f"Handle {number}", indices)
+            binding.pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")
-        self.report({"INFO"}, f"Added {group.name}: {len(indices)} vertices, moved by {empty.name}.")
+        self.report({"INFO"}, f"Added {item.vertex_group}: {len(indices)} vertices, moved by {item.empty.name}.")
         return {"FINISHED"}
 
 
@@ -226,23 +218,6 @@ class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator)
         return {"FINISHED"}
 
 
-def new_empty(ob, name, local_points):
-    """Return a new Empty at the centroid of ``(k, 3)`` points given in ob's space, sized to them.
-
-    It is linked to ob's first collection (the scene's if ob is in none).
-    """
-    centroid = local_points.mean(axis=0)
-    empty = bpy.data.objects.new(name, None)
-    empty.empty_display_type = "SPHERE"
-    radius = float(np.linalg.norm(local_points - centroid, axis=1).max())
-    scale = max(ob.matrix_world.to_scale())
-    empty.empty_display_size = max(radius * scale, 1e-3 * max(ob.dimensions) or 0.1)
-    empty.matrix_world = ob.matrix_world @ Matrix.Translation(Vector(centroid.tolist()))
-    collections = ob.users_collection or (bpy.context.scene.collection,)
-    collections[0].objects.link(empty)
-    return empty
-
-
 class OBJECT_OT_detail_deform_import_handles(_ObjectOperator, bpy.types.Operator):
     """Create handles from a deformation survey .sel file (with an optional .def pose) or a handles .json"""
 
@@ -258,9 +233,7 @@ class OBJECT_OT_detail_deform_import_handles(_ObjectOperator, bpy.types.Operator
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from .handle_import import import_handles
-
-        return self.run(context, lambda ob: import_handles(ob, self.filepath, self.def_filepath or None))
+        return self.run(context, lambda ob: handles.import_handles(ob, self.filepath, self.def_filepath or None))
 
 
 CLASSES = (
