@@ -7,12 +7,11 @@ Typical use::
 
     from scripts import render
 
-    render.render_object(ob, "out/pose.png")                      # frame ob from a 3/4 view
     render.render_positions(ob, [rest, smooth], ["a.png", "b.png"])  # same framing for each shape
     render.contact_sheet(["a.png", "b.png"], ["S", "B"], "sheet.png")
 
-The look: studio lighting (or a matcap), one neutral material colour, cavity shading on so surface
-detail shows, a white (or transparent) background, the Standard view transform so white stays white.
+The look: studio lighting, one neutral material colour, cavity shading on so surface detail shows, a
+white background, the Standard view transform so white stays white.
 The camera is a perspective camera placed along a fixed direction from the centre of the bounding box
 (a 3/4 view from front-right-above by default), at the distance that just fits the box in the frame.
 """
@@ -22,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from deform_addon.mesh_data import read_positions, write_positions
+
 #: From the object towards the camera: front-right, a little above (a 3/4 view), in world space.
 THREE_QUARTER = (1.0, -1.6, 0.9)
-#: Straight from the front (-Y), for flat figures standing in the XZ plane.
-FRONT = (0.0, -1.0, 0.0)
 #: The default picture size.
 RESOLUTION = (480, 360)
 #: A light clay grey.
@@ -39,21 +38,11 @@ _LENS_MM = 50.0
 _SENSOR_MM = 36.0
 
 
-def setup_scene(
-    scene,
-    resolution=RESOLUTION,
-    color=CLAY,
-    matcap=None,
-    cavity=True,
-    transparent=False,
-    samples="8",
-):
-    """Make ``scene`` render with Workbench: studio light (or ``matcap``), ``color``, cavity, white background.
+def setup_scene(scene, resolution=RESOLUTION, color=CLAY, cavity=True, samples="8"):
+    """Make ``scene`` render with Workbench: studio light, ``color``, cavity, white background.
 
     resolution: ``(width, height)`` in pixels; color: RGB in [0, 1] for every object;
-    matcap: a studio-light file name such as ``"basic_1.exr"`` to use a matcap instead of studio light;
     cavity: shade ridges and valleys (both world-space and screen-space cavity);
-    transparent: a transparent background (alpha 0) instead of white;
     samples: Workbench anti-aliasing, ``"OFF"``, ``"FXAA"``, ``"5"``, ``"8"``, ``"11"``, ``"16"`` or ``"32"``.
     """
     import bpy
@@ -62,20 +51,16 @@ def setup_scene(
     render.engine = "BLENDER_WORKBENCH"
     render.resolution_x, render.resolution_y = resolution
     render.resolution_percentage = 100
-    render.film_transparent = transparent
+    render.film_transparent = False
     render.image_settings.file_format = "PNG"
-    render.image_settings.color_mode = "RGBA" if transparent else "RGB"
+    render.image_settings.color_mode = "RGB"
     scene.display.render_aa = samples
     scene.view_settings.view_transform = "Standard"
     scene.view_settings.look = "None"
 
     shading = scene.display.shading
-    if matcap:
-        shading.light = "MATCAP"
-        shading.studio_light = matcap
-    else:
-        shading.light = "STUDIO"
-        shading.studio_light = STUDIO_LIGHT
+    shading.light = "STUDIO"
+    shading.studio_light = STUDIO_LIGHT
     shading.color_type = "SINGLE"
     shading.single_color = color
     shading.show_cavity = cavity
@@ -182,31 +167,12 @@ def render_to(scene, out_path):
     return out_path
 
 
-def render_object(ob, out_path, direction=THREE_QUARTER, scene=None, isolate=True, points=None, **look):
-    """Render ``ob`` framed from ``direction`` to the PNG ``out_path``; return the path.
-
-    scene: the scene to render (``bpy.context.scene`` when None); isolate: hide the other visible
-    objects from the render meanwhile; points: world-space points to frame instead of ``ob``'s own;
-    look: keyword arguments of ``setup_scene`` (resolution, color, matcap, cavity, transparent, samples).
-    """
-    import bpy
-
-    scene = scene or bpy.context.scene
-    setup_scene(scene, **look)
-    frame_camera(scene, world_points(ob) if points is None else points, direction)
-    hidden = _hide_others(scene, ob) if isolate else []
-    try:
-        return render_to(scene, out_path)
-    finally:
-        for other in hidden:
-            other.hide_render = False
-
-
 def render_positions(ob, positions_list, out_paths, direction=THREE_QUARTER, scene=None, isolate=True, **look):
     """Show each ``(n, 3)`` mesh-space array of ``positions_list`` on the mesh ``ob`` and render it.
 
     All pictures share one camera, framing the union of all shapes, so they line up in a contact sheet.
-    The mesh's own positions are put back afterwards. out_paths: one PNG path per array. Returns the paths.
+    The mesh's own positions are put back afterwards. out_paths: one PNG path per array; look: keyword
+    arguments of ``setup_scene`` (resolution, color, cavity, samples). Returns the paths.
     """
     import bpy
 
@@ -228,22 +194,6 @@ def render_positions(ob, positions_list, out_paths, direction=THREE_QUARTER, sce
         for other in hidden:
             other.hide_render = False
     return written
-
-
-def read_positions(mesh):
-    """Return the ``(n, 3)`` float32 vertex positions of ``mesh``."""
-    flat = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-    mesh.attributes["position"].data.foreach_get("vector", flat)
-    return flat.reshape(-1, 3)
-
-
-def write_positions(mesh, positions):
-    """Write ``(n, 3)`` vertex positions into ``mesh`` and tag it for redraw."""
-    flat = np.ascontiguousarray(positions, dtype=np.float32).ravel()
-    if len(flat) != 3 * len(mesh.vertices):
-        raise ValueError(f"{len(flat) // 3} positions for a mesh of {len(mesh.vertices)} vertices")
-    mesh.attributes["position"].data.foreach_set("vector", flat)
-    mesh.update()
 
 
 def _hide_others(scene, ob):
