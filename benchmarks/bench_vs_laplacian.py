@@ -29,7 +29,6 @@ with ``--profile N`` a cProfile of the update operator on the N-vertex grid (``p
 """
 
 import argparse
-import atexit
 import cProfile
 import datetime
 import gc
@@ -38,14 +37,14 @@ import json
 import os
 import platform
 import pstats
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from scripts import blender_session
 
 from .bench_core import median_move_ms
 from .meshes import bumpy_grid, lift_transforms, strip_handles
@@ -53,7 +52,6 @@ from .scenes import SURVEY, Case, course_mesh, survey_case
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
-EXTENSION_ID = "detail_deform"
 REPO_MODULE = "detail_deform_bench"
 
 DEFAULT_SIZES = ["10000", "40000", "160000", "hand", "640000"]
@@ -77,19 +75,11 @@ bpy = None  # imported by load_blender(), once BLENDER_USER_RESOURCES points at 
 Matrix = None
 
 
-def _scratch_folder(prefix):
-    """A new temporary folder, removed when the process exits (links in it are removed, not followed)."""
-    folder = tempfile.mkdtemp(prefix=prefix)
-    atexit.register(shutil.rmtree, folder, ignore_errors=True)
-    return folder
-
-
 def load_blender():
     """Import bpy with scratch user resources (nothing of the user's is read or written)."""
     global bpy, Matrix
     if bpy is None:
-        if "BLENDER_USER_RESOURCES" not in os.environ:
-            os.environ["BLENDER_USER_RESOURCES"] = _scratch_folder("detail_deform_bench_user_")
+        blender_session.private_user_folder()
         import bpy as blender
         from mathutils import Matrix as matrix_type
 
@@ -216,17 +206,7 @@ class PeakMemory:
 
 def new_mesh_object(name, vertices, triangles):
     """Link a new mesh object at the world origin with the given triangles; return it."""
-    mesh = bpy.data.meshes.new(name)
-    mesh.vertices.add(len(vertices))
-    mesh.vertices.foreach_set("co", np.ascontiguousarray(vertices, dtype=np.float32).ravel())
-    mesh.loops.add(triangles.size)
-    mesh.loops.foreach_set("vertex_index", np.ascontiguousarray(triangles, dtype=np.int32).ravel())
-    mesh.polygons.add(len(triangles))
-    mesh.polygons.foreach_set("loop_start", np.arange(0, triangles.size, 3, dtype=np.int32))
-    mesh.update()
-    ob = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return blender_session.mesh_object(name, vertices, triangles)
 
 
 def rigged_object(case, name):
@@ -255,11 +235,7 @@ def pose_empties(empties, binds, transforms):
 
 def evaluated_positions(ob):
     """Evaluate the depsgraph and return ob's evaluated vertex positions, (n, 3) float32."""
-    evaluated = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    mesh = evaluated.data
-    flat = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-    mesh.attributes["position"].data.foreach_get("vector", flat)
-    return flat.reshape(-1, 3)
+    return blender_session.evaluated_positions(ob)
 
 
 def handle_error(case, transforms, positions):
@@ -476,16 +452,7 @@ def laplacian_child(token, n_handles, iterations, moves):
 # --------------------------------------------------------------------------------------- the add-on
 def enable_extension():
     """Load the extension from this repository (a scratch repository folder holding a link to it)."""
-    import addon_utils
-
-    folder = Path(_scratch_folder("detail_deform_bench_repo_"))
-    (folder / EXTENSION_ID).symlink_to(REPO, target_is_directory=True)
-    bpy.context.preferences.extensions.repos.new(
-        name=REPO_MODULE, module=REPO_MODULE, custom_directory=str(folder), source="USER"
-    )
-    addon_utils.enable(f"bl_ext.{REPO_MODULE}.{EXTENSION_ID}", default_set=True)
-    if not hasattr(bpy.ops.object, "detail_deform_bind") or not hasattr(bpy.types.Object, "detail_deform"):
-        raise RuntimeError("the Detail Deform extension did not register")
+    blender_session.enable_extension(REPO_MODULE)
 
 
 # ----------------------------------------------------------------------------------------- output

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts import make_sample_blends, render
+from scripts import blender_session, make_sample_blends, render
 
 #: (stage property value, file stem, label) in the order of the method.
 STAGES = (
@@ -64,7 +64,7 @@ def show_stage(ob, stage):
 
     ob.detail_deform.stage = stage
     run_operator(bpy.ops.object.detail_deform_update, f"Update ({stage}) of {ob.name}")
-    return render.read_positions(ob.data).copy()
+    return blender_session.positions(ob)
 
 
 def time_updates(ob, count, nudge):
@@ -104,7 +104,7 @@ def demo_blend(path, out, updates, resolution):
     bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
     scene = bpy.context.scene
     ob = deformed_object()
-    make_sample_blends.make_active(ob)
+    blender_session.activate(ob)
     scene.frame_set(scene.frame_start)
     run_operator(bpy.ops.object.detail_deform_bind, f"Bind of {ob.name}")
     settings = ob.detail_deform
@@ -126,7 +126,7 @@ def demo_blend(path, out, updates, resolution):
     settings.stage = "RESULT"
     times = time_updates(ob, updates, nudge=2e-3 * size)
     blend = folder / f"{scenario}_deformed.blend"
-    make_sample_blends.save_blend(blend, copy=True)
+    blender_session.save_blend(blend, copy=True)
     row = {
         "scenario": scenario,
         "vertices": len(ob.data.vertices),
@@ -155,7 +155,7 @@ def print_table(rows, updates):
 
 
 def main(argv=None):
-    make_sample_blends.private_user_resources()
+    blender_session.private_user_folder()
     parser = argparse.ArgumentParser(prog="python -m scripts.demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="out/demo", help="folder for pictures, sheets and blends (default out/demo)")
     parser.add_argument("--blends", default=str(make_sample_blends.OUT), help="folder of the sample blends")
@@ -164,7 +164,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
-    make_sample_blends.enable_extension()
+    blender_session.enable_extension()
     blends = scenario_blends(args.blends)
     if not blends:
         print(f"No sample blends in {args.blends}: making them first.")

@@ -1,6 +1,6 @@
 """Generate the sample .blend files in ``sample_blends/`` from the course meshes (``make sample-blends``).
 
-Run as ``python -m scripts.make_sample_blends [--out sample_blends] [--only NAME ...] [--no-operator]``.
+Run as ``python -m scripts.make_sample_blends [--out sample_blends] [--only NAME ...]``.
 
 Each file holds one mesh object named after its mesh, its handles (vertex groups listed in
 ``Object.detail_deform.handles``, each with an Empty or none for a fixed anchor), the Empties keyed
@@ -10,7 +10,8 @@ The files are saved at frame 1, not bound: open one, press Bind, then scrub to f
 - ``bar``, ``cactus``, ``cylinder``, ``bumpy_plane``: the deformation survey's scenarios (Botsch and
   Sorkine 2008). The ``.sel`` labels become the vertex groups ``fixed`` (label 0, an anchor without
   Empty) and ``handle`` (label 2, one Empty), imported with ``detail_deform_import_handles``, which also
-  poses the Empty to the ``.def`` matrix; the pose is keyed at frame 48 and the rest at frame 1.
+  poses the Empty to the ``.def`` matrix; the pose is keyed at frame 48 and the rest at frame 1. A
+  failing operator fails the script.
 - ``woody-hi``: five handles (head, both hands, both feet), each the vertices within a radius of the
   extreme vertex along a direction: head +Y, hands -X and +X, feet -Y on either side of the middle.
   The mesh is flat (z = 0); the object is turned upright (90 degrees about X). Pose: in-plane
@@ -24,19 +25,20 @@ The files are saved at frame 1, not bound: open one, press Bind, then scrub to f
   (90 degrees about X). Pose: each finger tip rotates towards the palm about the knuckle line,
   35 degrees (index) to 65 (little finger).
 
-The handle motion in the mesh's own space is ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @
+The other scenarios' handles are made by the add-on's own ``handles.new_handle`` (as Add Handle from
+Selection makes them). The handle motion in the mesh's own space is ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @
 ob.matrix_world`` (``E_bind`` is the handle's ``bind_matrix``, the Empty's rest matrix).
 """
 
 import argparse
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from scripts import blender_session
 
 REPO = Path(__file__).resolve().parents[1]
 COURSE = REPO / "data" / "course"
@@ -51,109 +53,31 @@ SCENARIOS = (*SURVEY_SCENARIOS, "woody-hi", "hand")
 #: From the object towards the camera, per scenario (world space); the rest use ``render.THREE_QUARTER``.
 VIEWS = {"woody-hi": (0.0, -1.0, 0.0), "hand": (0.6, -1.2, 1.1), "bumpy_plane": (0.4, -1.3, 1.0)}
 
-EXTENSION_ID = "detail_deform"
-REPO_MODULE = "detail_deform_dev"
-_extension_dir = None
-
-
 # ------------------------------------------------------------------------------------------ Blender
-def enable_extension(module=REPO_MODULE):
-    """Enable this working tree as the extension ``bl_ext.<module>.detail_deform`` (once per process).
-
-    A temporary folder holds a link ``detail_deform -> <repo>``; it becomes a user extension repository.
-    Returns the add-on's module name. ``read_homefile(use_empty=True)`` keeps it enabled.
-    """
-    global _extension_dir
-    import bpy  # noqa: I001 (bpy first: it puts addon_utils on the path)
-    import addon_utils
-
-    name = f"bl_ext.{module}.{EXTENSION_ID}"
-    if name in bpy.context.preferences.addons:
-        return name
-    if _extension_dir is None:
-        _extension_dir = tempfile.mkdtemp(prefix="detail_deform_ext_")
-        (Path(_extension_dir) / EXTENSION_ID).symlink_to(REPO, target_is_directory=True)
-    repos = bpy.context.preferences.extensions.repos
-    if not any(repo.module == module for repo in repos):
-        repos.new(name=module, module=module, custom_directory=_extension_dir, source="USER")
-    addon_utils.enable(name, default_set=True)
-    if name not in bpy.context.preferences.addons or not hasattr(bpy.types.Object, "detail_deform"):
-        raise RuntimeError(f"Could not enable the extension {name} from {REPO}.")
-    return name
-
-
 def new_mesh_object(name, vertices, triangles, rotation=(0.0, 0.0, 0.0)):
-    """Return a new mesh object ``name`` (linked to the scene) from ``(n, 3)`` vertices, ``(m, 3)`` triangles.
+    """Return a new, active mesh object ``name`` from ``(n, 3)`` vertices and ``(m, 3)`` triangles.
 
     rotation: the object's Euler rotation (radians). Faces are shaded smooth, with edges sharper than
     40 degrees marked sharp (the bar's and cylinder's rims).
     """
     import bpy
 
-    mesh = bpy.data.meshes.new(name)
-    mesh.vertices.add(len(vertices))
-    mesh.loops.add(3 * len(triangles))
-    mesh.polygons.add(len(triangles))
-    mesh.vertices.foreach_set("co", np.ascontiguousarray(vertices, dtype=np.float32).ravel())
-    mesh.loops.foreach_set("vertex_index", np.ascontiguousarray(triangles, dtype=np.int32).ravel())
-    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(triangles), 3, dtype=np.int32))
-    mesh.update(calc_edges=True)
-    mesh.shade_smooth()
-    mesh.set_sharp_from_angle(angle=math.radians(40.0))
-    ob = bpy.data.objects.new(name, mesh)
+    ob = blender_session.mesh_object(name, vertices, np.asarray(triangles))
+    ob.data.shade_smooth()
+    ob.data.set_sharp_from_angle(angle=math.radians(40.0))
     ob.rotation_euler = rotation
-    bpy.context.scene.collection.objects.link(ob)
     bpy.context.view_layer.update()
     return ob
 
 
-def make_active(ob):
-    """Make ob the only selected object and the active one."""
-    import bpy
-
-    for other in bpy.context.view_layer.objects:
-        other.select_set(False)
-    ob.select_set(True)
-    bpy.context.view_layer.objects.active = ob
-
-
-def add_group(ob, name, indices):
-    """Add the vertex group ``name`` holding ``indices`` with weight 1; return it."""
-    group = ob.vertex_groups.new(name=name)
-    group.add(np.asarray(indices, dtype=np.int64).tolist(), 1.0, "REPLACE")
-    return group
-
-
-def new_empty(ob, name, local_points):
-    """Return a new sphere Empty at the centroid of ``(k, 3)`` points (ob's space), sized to them."""
-    import bpy
-    from mathutils import Matrix, Vector
-
-    centroid = np.asarray(local_points, dtype=np.float64).mean(axis=0)
-    empty = bpy.data.objects.new(name, None)
-    empty.empty_display_type = "SPHERE"
-    radius = float(np.linalg.norm(local_points - centroid, axis=1).max())
-    empty.empty_display_size = max(radius * max(ob.matrix_world.to_scale()), 1e-3 * max(ob.dimensions))
-    empty.matrix_world = ob.matrix_world @ Matrix.Translation(Vector(centroid.tolist()))
-    (ob.users_collection or (bpy.context.scene.collection,))[0].objects.link(empty)
-    return empty
-
-
 def add_handle(ob, group_name, indices, with_empty=True):
-    """Add a handle: vertex group ``group_name`` and (unless ``with_empty`` is False) an Empty at its centroid.
+    """Add a handle with the add-on's ``handles.new_handle``; the Empty's current place is its bind pose.
 
-    The Empty's current matrix becomes the handle's bind matrix. Returns the handle item.
+    Returns the handle row.
     """
-    positions = np.empty(3 * len(ob.data.vertices), dtype=np.float32)
-    ob.data.vertices.foreach_get("co", positions)
-    add_group(ob, group_name, indices)
-    item = ob.detail_deform.handles.add()
-    item.vertex_group = group_name
+    item = blender_session.glue("handles").new_handle(ob, group_name, indices, with_empty)
     if with_empty:
-        empty = new_empty(ob, f"{ob.name} {group_name}", positions.reshape(-1, 3)[indices])
-        item.empty = empty
-        item.bind_matrix = empty.matrix_world.copy()
-        item.bind_empty = empty
+        blender_session.glue("binding").take_bind_pose(item, item.empty, ob.matrix_world)
     return item
 
 
@@ -207,22 +131,7 @@ def finish_scene(ob, direction):
             view.view_location = centre.tolist()
             view.view_rotation = camera.matrix_world.to_quaternion()
             view.view_distance = (camera.matrix_world.translation - view.view_location).length
-    make_active(ob)
-
-
-def save_blend(path, copy=False):
-    """Save the open file compressed to ``path`` (folders created, replaced); return its size in bytes.
-
-    copy: save a copy and keep the open file's own path (the demo's deformed copies).
-    """
-    import bpy
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    bpy.data.orphans_purge(do_recursive=True)
-    path.unlink(missing_ok=True)  # no .blend1 backup of the old file
-    bpy.ops.wm.save_as_mainfile(filepath=str(path.resolve()), compress=True, copy=copy)
-    return path.stat().st_size
+    blender_session.activate(ob)
 
 
 # ----------------------------------------------------------------------------------------- regions
@@ -246,13 +155,9 @@ def slab(vertices, direction, depth, among=None):
 
 def parts(n_vertices, triangles, mask):
     """The connected parts of the vertices in ``mask`` (through triangles wholly inside it), largest first."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
+    from deform_addon.core.topology import vertex_components
 
-    inside = triangles[mask[triangles].all(axis=1)]
-    edges = np.vstack([inside[:, [0, 1]], inside[:, [1, 2]], inside[:, [2, 0]]])
-    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
-    _count, label = connected_components(graph, directed=False)
+    label = vertex_components(n_vertices, triangles[mask[triangles].all(axis=1)])
     members = [np.flatnonzero(mask & (label == part)) for part in np.unique(label[mask])]
     return sorted(members, key=len, reverse=True)
 
@@ -329,8 +234,8 @@ def hand_handles(vertices, triangles):
 
 
 # --------------------------------------------------------------------------------------- scenarios
-def build_survey(scenario, use_operator=True):
-    """Build the open file for a survey scenario; return the mesh object."""
+def build_survey(scenario):
+    """Build the open file for a survey scenario with the import operator; return the mesh object."""
     import bpy
 
     from deform_addon.core.mesh_io import read_mesh
@@ -339,41 +244,16 @@ def build_survey(scenario, use_operator=True):
     sel, pose_file = SURVEY / f"{stem}.sel", SURVEY / f"{stem}.def"
     vertices, triangles = read_mesh(COURSE / f"{scenario}.off")
     ob = new_mesh_object(scenario, vertices, triangles)
-    make_active(ob)
-    imported = False
-    if use_operator and hasattr(bpy.types, "OBJECT_OT_detail_deform_import_handles"):
-        try:
-            result = bpy.ops.object.detail_deform_import_handles(filepath=str(sel), def_filepath=str(pose_file))
-            imported = result == {"FINISHED"}
-        except RuntimeError as error:
-            print(f"make_sample_blends: the import operator failed ({error}); doing its steps directly.")
-        if imported:
-            _check_survey_import(ob)
-    if not imported:
-        if use_operator:
-            print("make_sample_blends: no working import operator; creating the handles directly.")
-        _import_survey_directly(ob, sel, pose_file)
-    for item in ob.detail_deform.handles:
+    result = bpy.ops.object.detail_deform_import_handles(filepath=str(sel), def_filepath=str(pose_file))
+    handles = ob.detail_deform.handles
+    groups = [item.vertex_group for item in handles]
+    with_empty = sum(item.empty is not None for item in handles)
+    if result != {"FINISHED"} or sorted(groups) != ["fixed", "handle"] or with_empty != 1:
+        raise RuntimeError(f"The import operator gave {result} and the handles {groups} on {ob.name}.")
+    for item in handles:
         if item.empty is not None:
             key_rest_and_pose(item.empty, item.bind_matrix.copy(), item.empty.matrix_world.copy())
     return ob
-
-
-def _check_survey_import(ob):
-    handles = ob.detail_deform.handles
-    groups = [item.vertex_group for item in handles]
-    if sorted(groups) != ["fixed", "handle"] or sum(item.empty is not None for item in handles) != 1:
-        raise RuntimeError(f"The import operator made unexpected handles on {ob.name}: {groups}.")
-
-
-def _import_survey_directly(ob, sel, pose_file):
-    """What the import operator does: groups 'fixed' (anchor) and 'handle' (Empty, posed by the .def)."""
-    from deform_addon.core.handle_files import read_def, read_sel
-
-    labels = read_sel(sel, len(ob.data.vertices))
-    add_handle(ob, "fixed", np.flatnonzero(labels == 0), with_empty=False)
-    item = add_handle(ob, "handle", np.flatnonzero(labels == 2))
-    item.empty.matrix_world = world_motion(ob, read_def(pose_file)) @ item.bind_matrix
 
 
 def build_posed(scenario, vertices, triangles, handles):
@@ -387,7 +267,7 @@ def build_posed(scenario, vertices, triangles, handles):
     return ob
 
 
-def build(scenario, use_operator=True):
+def build(scenario):
     """Reset the file and build ``scenario`` in it; return the mesh object."""
     import bpy
 
@@ -395,7 +275,7 @@ def build(scenario, use_operator=True):
 
     bpy.ops.wm.read_homefile(use_empty=True)
     if scenario in SURVEY_SCENARIOS:
-        ob = build_survey(scenario, use_operator)
+        ob = build_survey(scenario)
     elif scenario == "woody-hi":
         vertices, triangles = read_mesh(COURSE / "woody-hi.off")
         ob = build_posed(scenario, vertices, triangles, woody_handles(vertices))
@@ -418,7 +298,7 @@ def oldest_blender():
     return tuple(int(part) for part in manifest["blender_version_min"].split(".")[:2])
 
 
-def make_all(out=OUT, only=None, use_operator=True):
+def make_all(out=OUT, only=None):
     """Write ``<out>/<scenario>.blend`` for each scenario (or those in ``only``); return the paths.
 
     A .blend opens only in the Blender that wrote it and newer ones (5.0 files do not open in 4.2 at
@@ -433,13 +313,13 @@ def make_all(out=OUT, only=None, use_operator=True):
             f"make_sample_blends: warning: bpy {bpy.app.version_string} writes files that Blender "
             f"{oldest[0]}.{oldest[1]} cannot open; write the committed sample blends with bpy {oldest[0]}.{oldest[1]}."
         )
-    enable_extension()
+    blender_session.enable_extension()
     paths = []
     for scenario in only or SCENARIOS:
         started = time.perf_counter()
-        ob = build(scenario, use_operator)
+        ob = build(scenario)
         path = Path(out) / f"{scenario}.blend"
-        size = save_blend(path)
+        size = blender_session.save_blend(path)
         handles = ob.detail_deform.handles
         print(
             f"{path}: {len(ob.data.vertices)} vertices, {len(handles)} handles "
@@ -450,21 +330,13 @@ def make_all(out=OUT, only=None, use_operator=True):
     return paths
 
 
-def private_user_resources():
-    """Keep Blender's user configuration in a temporary folder (call before bpy is first imported)."""
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="detail_deform_user_"))
-
-
 def main(argv=None):
-    private_user_resources()
+    blender_session.private_user_folder()
     parser = argparse.ArgumentParser(prog="python -m scripts.make_sample_blends", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default=str(OUT), help="folder for the .blend files (default: sample_blends/)")
     parser.add_argument("--only", nargs="+", choices=SCENARIOS, help="build only these scenarios")
-    parser.add_argument(
-        "--no-operator", action="store_true", help="create the survey handles directly, not with the import operator"
-    )
     args = parser.parse_args(argv)
-    make_all(args.out, args.only, use_operator=not args.no_operator)
+    make_all(args.out, args.only)
     return 0
 
 

@@ -2,40 +2,17 @@
 
 import bpy
 import numpy as np
-from mathutils import Vector
+
+from scripts import blender_session
+from scripts.blender_session import activate, evaluated_positions, positions  # noqa: F401 (for the tests)
 
 
 def mesh_object(name, vertices, faces):
-    """Return a new mesh object, linked to the scene, made active and selected.
+    """Return a new mesh object, linked to the scene, made active and selected, checked by Blender.
 
-    vertices: ``(n, 3)`` float; faces: an ``(m, 3)`` int array of triangles (filled in bulk, fast for
-    large meshes) or a list of vertex index sequences (triangles, quads, n-gons).
+    See ``blender_session.mesh_object``: faces are an ``(m, 3)`` triangle array or vertex index lists.
     """
-    mesh = bpy.data.meshes.new(name)
-    if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] == 3:
-        mesh.vertices.add(len(vertices))
-        mesh.vertices.foreach_set("co", np.asarray(vertices, dtype=np.float32).ravel())
-        mesh.loops.add(faces.size)
-        mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
-        mesh.polygons.add(len(faces))
-        mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
-        mesh.update(calc_edges=True)
-    else:
-        mesh.from_pydata(np.asarray(vertices, dtype=float).tolist(), [], [list(map(int, f)) for f in faces])
-    mesh.validate()
-    ob = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(ob)
-    activate(ob)
-    return ob
-
-
-def activate(ob):
-    """Make ob the only selected object and the active one."""
-    for other in bpy.context.view_layer.objects:
-        if other is not None:  # a just-removed object can linger as None until the next update
-            other.select_set(False)
-    ob.select_set(True)
-    bpy.context.view_layer.objects.active = ob
+    return blender_session.mesh_object(name, vertices, faces, validate=True)
 
 
 def parent_in_place(child, parent):
@@ -61,23 +38,10 @@ def select_in_edit_mode(ob, indices):
 
 
 def add_handle(ob, name, indices, with_empty=True):
-    """Add a vertex group of weight 1 on ``indices`` and a handle item; return the Empty (or None).
-
-    The Empty sits at the world-space centroid of the vertices.
-    """
-    group = ob.vertex_groups.new(name=name)
-    group.add([int(i) for i in indices], 1.0, "REPLACE")
-    item = ob.detail_deform.handles.add()
-    item.vertex_group = group.name
-    if not with_empty:
-        return None
-    local = positions(ob)[np.asarray(indices)].mean(axis=0)
-    empty = bpy.data.objects.new(f"{name} empty", None)
-    bpy.context.scene.collection.objects.link(empty)
-    empty.location = ob.matrix_world @ Vector(local.tolist())
-    item.empty = empty
+    """Add a handle with the add-on's ``handles.new_handle``; return its Empty (or None)."""
+    item = blender_session.glue("handles").new_handle(ob, name, indices, with_empty)
     bpy.context.view_layer.update()
-    return empty
+    return item.empty
 
 
 def core_options(ob):
@@ -92,24 +56,6 @@ def use_course_method(ob):
     settings.detail_size_auto = False
     settings.detail_size = 0.0
     settings.rotations = "LINEAR"
-
-
-def positions(ob):
-    """Return the ``(n, 3)`` float64 positions of ob's mesh, in ob's space."""
-    flat = np.empty(len(ob.data.vertices) * 3, dtype=np.float32)
-    ob.data.attributes["position"].data.foreach_get("vector", flat)
-    return flat.reshape(-1, 3).astype(np.float64)
-
-
-def evaluated_positions(ob):
-    """Return the ``(n, 3)`` positions of ob's evaluated mesh (modifiers and shape keys applied)."""
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    evaluated = ob.evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
-    flat = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-    mesh.vertices.foreach_get("co", flat)
-    evaluated.to_mesh_clear()
-    return flat.reshape(-1, 3).astype(np.float64)
 
 
 def grid(side=21, size=2.0, bumps=True):

@@ -1,40 +1,30 @@
 """Test set-up: Blender as a Python module, with the extension enabled the way Blender loads one.
 
-An extension repository points at a temporary folder holding ``detail_deform`` (a link to this
-checkout), and ``addon_utils.enable`` loads it as ``bl_ext.<repo>.detail_deform``, so the add-on
-runs under the package name, manifest and import rules of a real installation.
+``scripts.blender_session`` (shared with the scripts and benchmarks) points an extension repository at a
+temporary folder holding ``detail_deform`` (a link to this checkout), and ``addon_utils.enable`` loads it
+as ``bl_ext.<repo>.detail_deform``, so the add-on runs under the package name, manifest and import
+rules of a real installation.
 """
 
-import os
 import sys
-import tempfile
-from pathlib import Path
 
 import pytest
 
-REPOSITORY = Path(__file__).resolve().parents[1]
-REPO_MODULE = "detail_deform_tests"
-ADDON_MODULE = f"bl_ext.{REPO_MODULE}.detail_deform"
+from scripts import blender_session
 
-# Blender keeps its user configuration here during the tests, not in the user's home.
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="detail_deform_user_"))
+REPO_MODULE = "detail_deform_tests"
+ADDON_MODULE = blender_session.addon_name(REPO_MODULE)
+
+# Blender keeps its user configuration in a scratch folder during the tests, not in the user's home.
+blender_session.private_user_folder()
 
 
 @pytest.fixture(scope="session")
 def extension():
     """Enable the extension once per session; return its top module (``bl_ext.<repo>.detail_deform``)."""
-    import addon_utils
-    import bpy
-
-    folder = tempfile.mkdtemp(prefix="detail_deform_repo_")
-    os.symlink(REPOSITORY, os.path.join(folder, "detail_deform"))
-    bpy.context.preferences.extensions.repos.new(
-        name=REPO_MODULE, module=REPO_MODULE, custom_directory=folder, source="USER"
-    )
-    module = addon_utils.enable(ADDON_MODULE, default_set=True, handle_error=_raise)
-    assert module is not None and hasattr(bpy.types.Object, "detail_deform")
-    yield module
-    addon_utils.disable(ADDON_MODULE, default_set=True)
+    name = blender_session.enable_extension(REPO_MODULE, handle_error=_raise)
+    yield sys.modules[name]
+    blender_session.disable_extension(name)
 
 
 def _raise(error):
@@ -53,7 +43,7 @@ def empty_scene(extension):
 @pytest.fixture
 def glue(extension):
     """The add-on's Blender-side package, as Blender imported it (``...detail_deform.deform_addon``)."""
-    return sys.modules[f"{ADDON_MODULE}.deform_addon"]
+    return blender_session.glue()
 
 
 @pytest.hookimpl(trylast=True)

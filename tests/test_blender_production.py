@@ -397,7 +397,7 @@ def test_undo_and_redo_of_a_group_change_and_bind_rebuild_the_binding(empty_scen
     def lifted_result():
         ob = bpy.data.objects["Grid"]  # undo replaced the Python objects
         activate(ob)
-        empty = bpy.data.objects["tip empty"]
+        empty = bpy.data.objects["Grid tip"]
         empty.location.z += 0.5
         bpy.context.view_layer.update()
         assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
@@ -424,7 +424,7 @@ def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_sce
     bpy.ops.wm.save_as_mainfile(filepath=library)
     bpy.ops.wm.read_homefile(use_empty=True)
     with bpy.data.libraries.load(library, link=True) as (source, target):
-        target.objects = ["Grid", "tip empty"]
+        target.objects = ["Grid", "Grid tip"]
     for linked in target.objects:
         bpy.context.scene.collection.objects.link(linked)
     override = bpy.data.objects["Grid"].override_create(remap_local_usages=True)

@@ -232,7 +232,7 @@ def test_save_and_reload_rebuilds_the_binding_from_the_file(empty_scene, tmp_pat
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
     ob = bpy.data.objects["Grid"]
-    assert ob.detail_deform.is_bound and ob.detail_deform.handles[1].empty.name == "tip empty"
+    assert ob.detail_deform.is_bound and ob.detail_deform.handles[1].empty.name == "Grid tip"
     np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
     activate(ob)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
