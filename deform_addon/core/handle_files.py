@@ -18,7 +18,7 @@ import json
 
 import numpy as np
 
-from .mesh_io import TextLines, decode_text, errors_naming_file, read_file_bytes, reading_error
+from .text_files import TextLines, decode_text, errors_naming_file, read_file_bytes, reading_error
 from .validation import check_handle_ids, check_transforms
 
 #: The survey's vertex labels.
