@@ -380,7 +380,6 @@ def bind(ob, progress=None):
     _bindings[_key(ob)] = binding
     settings.is_bound = True
     settings.vertex_count = len(mesh.vertices)
-    settings.triangle_count = len(triangles)
     settings.topology_hash = binding.fingerprint
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)

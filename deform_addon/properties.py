@@ -123,7 +123,6 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     )
     is_bound: BoolProperty(name="Bound", default=False)
     vertex_count: IntProperty(name="Vertices", description="Vertex count at bind")
-    triangle_count: IntProperty(name="Triangles", description="Triangle count at bind")
     topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
     handle_count: IntProperty(name="Handles", description="Handles at bind")
     handle_signature: StringProperty(description="Vertex groups of the handles at bind")

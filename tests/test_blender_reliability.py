@@ -15,7 +15,7 @@ from blender_scene import (
     two_handle_grid,
 )
 from helpers_data import COURSE, SURVEY_SCENARIOS
-from mathutils import Euler, Matrix, Vector
+from mathutils import Euler, Matrix
 
 from deform_addon.core import Deformer, read_def, read_mesh, read_sel
 from deform_addon.core.handle_files import survey_handles
@@ -269,10 +269,6 @@ def test_import_of_a_bad_file_changes_nothing(empty_scene, tmp_path):
         bpy.ops.object.detail_deform_import_handles(filepath=str(bad))
     assert len(ob.detail_deform.handles) == 0 and len(ob.vertex_groups) == 0
     assert [o.name for o in bpy.data.objects] == ["woody"]
-
-
-def test_vector_reexport_sanity():
-    assert Vector((1, 2, 3)).length > 0
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ from helpers_data import COURSE
 
 from deform_addon.core import Deformer
 from deform_addon.core.mesh_io import read_mesh
+from deform_addon.core.mesh_io.polygons import fan_triangulate
 
 
 @pytest.fixture(scope="module")
@@ -68,11 +69,20 @@ def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody):
 
 
 def test_non_manifold_edge_and_ngon_fans_are_fine(woody):
+    """A fin on an inner edge (three faces share it) and a pentagon on another, fanned as the readers do."""
     vertices, triangles, ids = woody
-    fin = np.vstack([vertices, [[0.0, 0.0, 30.0]]])
-    edge = triangles[len(triangles) // 2, :2]
-    deformer = Deformer(fin, np.vstack([triangles, [[edge[0], edge[1], len(vertices)]]]), np.r_[ids, -1])
-    assert np.isfinite(deformer.deform(lift())).all()
+    n = len(vertices)
+    fin_edge, ngon_edge = triangles[len(triangles) // 2, :2], triangles[len(triangles) // 3, :2]
+    a, b = vertices[ngon_edge]
+    up = np.array([0.0, 0.0, np.linalg.norm(b - a)])
+    added = np.array([[0.0, 0.0, 30.0], b + up, (a + b) / 2 + 1.5 * up, a + up])
+    pentagon = np.array([ngon_edge[0], ngon_edge[1], n + 1, n + 2, n + 3])
+    fan = fan_triangulate(pentagon, np.array([5]))
+    assert len(fan) == 3 and (fan[:, 0] == ngon_edge[0]).all()
+    faces = np.vstack([triangles, [[fin_edge[0], fin_edge[1], n]], fan])
+    result = Deformer(np.vstack([vertices, added]), faces, np.r_[ids, [-1] * 4]).deform(lift())
+    assert np.isfinite(result).all()
+    assert not np.allclose(result[n:], np.vstack([vertices, added])[n:])  # the fin and the pentagon follow
 
 
 @pytest.mark.parametrize(

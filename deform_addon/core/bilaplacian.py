@@ -9,9 +9,9 @@ import scipy.sparse as sp
 
 @dataclass(frozen=True)
 class MeshOperators:
-    """The operators of one mesh: cotangent ``(n, n)`` (libigl's, negative semidefinite, no area
-    division), mass ``(n,)`` (the diagonal of the Voronoi mass matrix) and energy ``(n, n)``, the
-    bi-Laplacian ``A = L M^-1 L``; all sparse matrices CSC."""
+    """The operators of one mesh: ``cotangent`` L, ``(n, n)`` sparse CSC (libigl's: negative
+    semidefinite, not divided by area); ``mass``, ``(n,)`` float64, the diagonal of the Voronoi mass
+    matrix M; ``energy``, the bi-Laplacian ``A = L M^-1 L``, ``(n, n)`` sparse CSC."""
 
     cotangent: sp.csc_matrix
     mass: np.ndarray
