@@ -1,1 +1,1 @@
-"""Developer scripts (packaging); not part of the extension zip."""
+"""Developer scripts: the Blender session helper, sample blends, demo, renders, packaging; not in the zip."""
