@@ -6,14 +6,16 @@
 
 Without --detail-size and --rotations it runs the course's method exactly (detail size 0, linear).
 
-Prints one summary line on stdout, each deformer warning as ``warning: ...`` on stderr, and a problem
-with the input as one ``error: ...`` line on stderr with exit status 2.
+Writes one summary line on stdout; each deformer warning as ``warning: ...`` and a problem with the
+input as one ``error: ...`` line (exit status 2) go through the extension's logger to stderr.
 """
 
 import argparse
+import logging
 import sys
 import time
 
+from . import log
 from .core import ROTATIONS, STAGES, Deformer
 from .core.handle_files import read_def, read_handles, read_sel, survey_handles, survey_transforms
 from .core.mesh_io import mesh_format, read_mesh, write_mesh
@@ -128,12 +130,19 @@ def _run(args):
     surface = deformer.stage(args.stage, transforms)
     deform_ms = 1e3 * (time.perf_counter() - started)
     for warning in [*notes, *deformer.warnings]:
-        print(f"warning: {warning}", file=sys.stderr)
+        log.warning(warning)
     write_mesh(args.output, surface, triangles)
-    print(
+    sys.stdout.write(
         f"{len(vertices)} vertices, {len(triangles)} triangles, {deformer.n_handles} handles, "
-        f"bind {bind_ms:.1f} ms, deform {deform_ms:.1f} ms ({args.stage}), wrote {args.output}"
+        f"bind {bind_ms:.1f} ms, deform {deform_ms:.1f} ms ({args.stage}), wrote {args.output}\n"
     )
+
+
+class _LevelColon(logging.Formatter):
+    """``warning: ...`` and ``error: ...``: the command line's lines on stderr."""
+
+    def format(self, record):
+        return f"{record.levelname.lower()}: {record.getMessage()}"
 
 
 def main(argv=None):
@@ -142,15 +151,19 @@ def main(argv=None):
         args = _parse(argv)
     except SystemExit as stop:  # argparse: --help (0) or a usage error (2), already printed
         return stop.code if isinstance(stop.code, int) else 2
+    to_stderr = logging.StreamHandler(sys.stderr)
+    to_stderr.setFormatter(_LevelColon())
+    log.addHandler(to_stderr)
     try:
         _run(args)
     except (ValueError, OSError) as error:
-        message = " ".join(str(error).split())
-        print(f"error: {message}", file=sys.stderr)
+        log.error(" ".join(str(error).split()))
         return 2
     except MemoryError:
-        print("error: not enough memory to bind this mesh with these handles.", file=sys.stderr)
+        log.error("not enough memory to bind this mesh with these handles.")
         return 2
+    finally:
+        log.removeHandler(to_stderr)
     return 0
 
 
