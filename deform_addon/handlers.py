@@ -87,4 +87,6 @@ def unregister():
     for handler_list, function in HANDLERS:
         if function in handler_list:
             handler_list.remove(function)
+    if bpy.app.timers.is_registered(_settle_followers):  # a settle still pending must not outlive us
+        bpy.app.timers.unregister(_settle_followers)
 
