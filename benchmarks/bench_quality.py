@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python -m benchmarks.bench_quality [--out out/bench] [--skip-budgets] [--skip-pictures]``.
 
-For every case of ``benchmarks.scenes.quality_scenes`` (the survey's bar, cactus, cylinder and plane;
+For every case of ``benchmarks.cases.quality_cases`` (the survey's bar, cactus, cylinder and plane;
 bumpy tubes bent 90 and 150 degrees about the top's centre and twisted 180; a tube 25 radii long bent
 70), in one bpy process, each method on its own fresh object through Blender's own interfaces:
 
@@ -26,10 +26,10 @@ import json
 import time
 from pathlib import Path
 
-from . import bench_vs_laplacian as blender_bench
-from .bench_vs_laplacian import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_name
+from . import measure, pictures, report
+from .cases import Case, quality_cases
+from .measure import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_name
 from .meshes import bumpy_grid, lift_transforms, strip_handles
-from .scenes import Case, quality_scenes
 
 #: Our settings: row name -> ``Object.detail_deform`` values set before Bind. (Rigid does not depend
 #: on the detail size; Auto with Linear is also what Live Edit shows while a handle moves.)
@@ -43,26 +43,26 @@ MOVES = 3
 
 def measure_case(case):
     """Return ``{method: row}`` for one case, each row the quality figures, time and final positions."""
-    from deform_addon.core.quality import measure
+    from deform_addon.core.quality import measure as measure_quality
 
     handles, targets = case.all_targets()
     runs = {}
     for method, values in OURS.items():
-        runs[method] = blender_bench.measure_ours(case, MOVES, keep_result=True, settings_values=values, method=method)
+        runs[method] = measure.measure_ours(case, MOVES, keep_result=True, settings_values=values, method=method)
     for iterations in (1, 3):
-        result = blender_bench.measure_laplacian(case, iterations, MOVES, keep_result=True)
-        runs[result["method"]] = result
+        result = measure.measure_laplacian(case, iterations, MOVES, keep_result=True)
+        runs[result.method] = result
     rows = {}
     for method, run in runs.items():
-        quality = measure(case.vertices, run["positions"], case.triangles, handles, targets)
+        quality = measure_quality(case.vertices, run.positions, case.triangles, handles, targets)
         rows[method] = {
             "largest": quality.largest,
             "p99": quality.p99,
             "p1": quality.p1,
             "folded": quality.folded,
             "handle_miss": quality.handle_miss,
-            "update_ms": run["move_ms"],
-            "positions": run["positions"],
+            "update_ms": run.move_ms,
+            "positions": run.positions,
         }
     return rows
 
@@ -117,7 +117,7 @@ def budgets(sizes=(40000, 160000)):
         vertices, triangles = bumpy_grid(size)
         case = Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
         for method, values in OURS.items():
-            run = blender_bench.measure_ours(case, 7, settings_values=values, method=method)
+            run = measure.measure_ours(case, 7, settings_values=values, method=method)
             rows.append(
                 {"case": case.mesh, "vertices": case.n_vertices, **{k: run[k] for k in ("method", "bind_s", "move_ms")}}
             )
@@ -142,28 +142,6 @@ def budget_markdown(rows):
     return "\n".join(lines)
 
 
-def pictures(results, out_dir):
-    """One sheet per case: rest, the course, the defaults, Laplacian Deform (3 iterations)."""
-    from scripts import render
-
-    shown = {
-        "ours: course (detail 0, Linear)": "the course",
-        "ours: defaults (Auto, Rigid)": "ours, defaults",
-        laplacian_name(3): "Laplacian Deform, 3 it",
-    }
-    for index, (case, rows) in enumerate(results):
-        ob = blender_bench.new_mesh_object(f"picture {index}", case.vertices, case.triangles)
-        shapes = [case.vertices] + [rows[method]["positions"] for method in shown]
-        labels = ["rest S"]
-        labels += [f"{name}\nlargest stretch {rows[method]['largest']:.2f}" for method, name in shown.items()]
-        paths = [out_dir / "frames" / f"quality_case{index}_{k}.png" for k in range(len(shapes))]
-        render.render_positions(ob, shapes, paths, resolution=(360, 360))
-        slug = case.mesh.split(" (")[0].replace(" ", "_")
-        sheet = render.contact_sheet(paths, labels, out_dir / f"large_motion_{slug}.png", title=case.mesh)
-        blender_bench.remove_objects([ob])
-        print(f"picture {sheet}", flush=True)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/bench"))
@@ -171,13 +149,13 @@ def main(argv=None):
     parser.add_argument("--skip-pictures", action="store_true")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    bpy = blender_bench.load_blender()
-    blender_bench.enable_extension()
+    bpy = measure.load_blender()
+    measure.enable_extension()
     bpy.ops.wm.read_homefile(use_empty=True)
-    machine = blender_bench.machine_description()
+    machine = report.machine_description()
     started = time.perf_counter()
     results = []
-    for case in quality_scenes():
+    for case in quality_cases():
         rows = measure_case(case)
         results.append((case, rows))
         for method, row in rows.items():
@@ -188,9 +166,9 @@ def main(argv=None):
             )
     budget_rows = [] if args.skip_budgets else budgets()
     if not args.skip_pictures:
-        pictures(results, args.out)
+        pictures.large_motion_pictures(results, args.out)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    report = [
+    lines = [
         f"# Quality at large motions ({stamp}, {time.perf_counter() - started:.0f} s)",
         "",
         f"Machine: {machine}.",
@@ -204,13 +182,13 @@ def main(argv=None):
         verdicts(results),
     ]
     if budget_rows:
-        report += [
+        lines += [
             "",
             "## Speed of the quality modes (2 handles, through the operators)",
             "",
             budget_markdown(budget_rows),
         ]
-    (args.out / "quality.md").write_text("\n".join(report) + "\n")
+    (args.out / "quality.md").write_text("\n".join(lines) + "\n")
     plain = [
         {
             "case": case.mesh,
@@ -224,7 +202,7 @@ def main(argv=None):
     (args.out / "quality.json").write_text(
         json.dumps({"machine": machine, "date": stamp, "quality": plain, "budgets": budget_rows}, indent=1)
     )
-    print("\n".join(report))
+    print("\n".join(lines))
     print(f"wrote {args.out / 'quality.md'}")
 
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.cases import rotation_about
 from scripts import blender_session
 
 REPO = Path(__file__).resolve().parents[1]
@@ -160,18 +161,6 @@ def parts(n_vertices, triangles, mask):
     label = vertex_components(n_vertices, triangles[mask[triangles].all(axis=1)])
     members = [np.flatnonzero(mask & (label == part)) for part in np.unique(label[mask])]
     return sorted(members, key=len, reverse=True)
-
-
-def rotation_about(pivot, axis, degrees):
-    """The ``(4, 4)`` rotation by ``degrees`` about the line through ``pivot`` along unit ``axis``."""
-    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    angle = math.radians(degrees)
-    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    rotation = np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * cross @ cross
-    matrix = np.eye(4)
-    matrix[:3, :3] = rotation
-    matrix[:3, 3] = np.asarray(pivot, dtype=np.float64) - rotation @ pivot
-    return matrix
 
 
 def woody_handles(vertices):

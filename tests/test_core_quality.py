@@ -6,7 +6,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from helpers_data import SURVEY_SCENARIOS
 
-from benchmarks.scenes import other_scenes, rotation_about, tube_scene
+from benchmarks.cases import other_cases, rotation_about, tube_scene
 from deform_addon.core import Deformer, read_def, read_mesh, read_sel
 from deform_addon.core.arap import _horn_matrix, _rotation_matrices
 from deform_addon.core.bilaplacian import mesh_operators
@@ -111,7 +111,7 @@ def test_rotation_fit_matches_the_svd_solution():
     np.testing.assert_allclose(fitted, best, atol=1e-9)
 
 
-@pytest.mark.parametrize("scene", other_scenes(), ids=lambda scene: scene.mesh)
+@pytest.mark.parametrize("scene", other_cases(), ids=lambda scene: scene.mesh)
 def test_defaults_of_the_add_on_keep_unlisted_bends_and_twists_in_shape(scene):
     """Scenes of the benchmark's kinds that its table does not list: the add-on's defaults (Auto
     detail size, rigid rotations) stretch no edge past 2.5 times and the 99th percentile past 1.8."""

@@ -1,4 +1,5 @@
-"""Benchmark cases: the survey's four scenarios and generated bends and twists of bumpy tubes.
+"""Benchmark cases: the survey's scenarios, bumpy grids and the subdivided hand (speed), and
+generated bends and twists of bumpy tubes (quality).
 
 Every case is a ``Case``: a rest mesh, handle ids and the handles' pose, all bpy-free, so the core
 benchmark, the Blender benchmarks and the tests measure the same thing.
@@ -8,6 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .meshes import bumpy_grid, lift_transforms, strip_handles
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SURVEY = {"bar": "bar", "cactus": "cactus", "cylinder": "cylinder", "plane": "bumpy_plane"}
@@ -75,6 +78,74 @@ def survey_case(name):
     return Case(f"{mesh} (course, survey handles)", vertices, triangles, ids, pose)
 
 
+# ------------------------------------------------------------------------------ the speed cases
+#: The course's bumpy plane stands in for this size.
+PLANE_SIZE = 40000
+
+
+_subdivided = {}
+
+
+def ball_handles(vertices, n_handles):
+    """Handle 0: the lowest 8% along the longest box axis (fixed); the others: balls around points
+    chosen farthest from every handle so far, each of radius 6% of the box diagonal."""
+    from scipy.spatial import cKDTree
+
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    axis = int(np.argmax(high - low))
+    ids = np.full(len(vertices), -1, dtype=np.int64)
+    ids[vertices[:, axis] < low[axis] + 0.08 * (high - low)[axis]] = 0
+    radius = 0.06 * float(np.linalg.norm(high - low))
+    distance, _ = cKDTree(vertices[ids == 0]).query(vertices)
+    for h in range(1, n_handles):
+        seed = vertices[int(np.argmax(distance))]
+        offsets = np.linalg.norm(vertices - seed, axis=1)
+        ids[(offsets < radius) & (ids < 0)] = h
+        distance = np.minimum(distance, offsets)
+    return ids
+
+
+def hand_case(n_handles):
+    """The course's hand, subdivided twice (229k vertices); wrist fixed, tips bent and lifted."""
+    import igl
+
+    key = "hand x2"
+    if key not in _subdivided:
+        vertices, triangles = course_mesh("hand")
+        _subdivided[key] = igl.upsample(vertices, triangles, 2)
+    vertices, triangles = _subdivided[key]
+    ids = ball_handles(vertices, n_handles)
+    extent = float(np.ptp(vertices, axis=0).max())
+    centre = vertices[ids == 0].mean(axis=0)
+    shift, back = np.eye(4), np.eye(4)
+    shift[:3, 3], back[:3, 3] = centre, -centre
+    pose = shift @ lift_transforms(n_handles, height=0.2 * extent) @ back
+    pose[0] = np.eye(4)
+    return Case("hand (course, subdivided x2)", vertices, triangles, ids, pose)
+
+
+def build_case(token, n_handles):
+    """Return the Case for a ``--sizes`` token and a handle count."""
+    if token == "hand":
+        return hand_case(n_handles)
+    size = int(token)
+    if size == PLANE_SIZE:
+        if n_handles == 2:
+            return survey_case("plane")
+        vertices, triangles = course_mesh("bumpy_plane")
+        mesh = "bumpy_plane (course, strip handles)"
+    else:
+        vertices, triangles = bumpy_grid(size)
+        mesh = "bumpy grid"
+    return Case(mesh, vertices, triangles, strip_handles(vertices, n_handles), lift_transforms(n_handles))
+
+
+def move_fractions(count):
+    """The fractions of the pose of ``count`` successive moves (all different, ending at the pose)."""
+    return np.linspace(0.4, 1.0, count) if count > 1 else np.ones(1)
+
+
+# ---------------------------------------------------------------------------- the quality cases
 def bumpy_tube(radius=1.0, length=8.0, around=64, bump=0.06, bumps=(9, 7)):
     """Return ``(V (n, 3), F (m, 3))``: an open tube along z from 0 to length, with bumps on it.
 
@@ -141,8 +212,8 @@ def tube_scene(name, kind, degrees, radius=1.0, length=8.0, around=64, bump=0.06
     return Case(name, vertices, triangles, ids, np.stack([np.eye(4), T]))
 
 
-def quality_scenes():
-    """Return the benchmark's scenes, in the order of its table."""
+def quality_cases():
+    """Return the quality benchmark's cases, in the order of its table."""
     return [
         *(survey_case(name) for name in SURVEY),
         tube_scene("bumpy tube bent 90", "bend", 90),
@@ -152,8 +223,8 @@ def quality_scenes():
     ]
 
 
-def other_scenes():
-    """Scenes of the same kinds that the table does not list (the tests use them, against tuning)."""
+def other_cases():
+    """Cases of the same kinds that the table does not list (the tests use them, against tuning)."""
     return [
         tube_scene("bumpy tube bent 120", "bend", 120, radius=0.5, length=5.0, around=48, bump=0.08),
         tube_scene("bumpy tube arc 90", "arc", 90, length=10.0, around=48),
