@@ -18,29 +18,36 @@ def woody():
     return vertices, triangles, ids
 
 
+@pytest.fixture(params=["course", "quality"])
+def options(request):
+    """The course's method, and the quality options (a detail size, rigid rotations) on the same mesh."""
+    return {} if request.param == "course" else {"detail_size": 8.0, "rotations": "rigid"}
+
+
 def lift(z=0.5 * 40):
     T = np.stack([np.eye(4)] * 2)
     T[1, 2, 3] = z
     return T
 
 
-def test_loose_vertex_stays_exactly_at_rest(woody):
+def test_loose_vertex_stays_exactly_at_rest(woody, options):
     vertices, triangles, ids = woody
     loose = np.array([[1.0, 2.0, 3.0]])
-    deformer = Deformer(np.vstack([vertices, loose]), triangles, np.r_[ids, -1])
+    deformer = Deformer(np.vstack([vertices, loose]), triangles, np.r_[ids, -1], **options)
     result = deformer.deform(lift())
     assert np.isfinite(result).all()
     np.testing.assert_array_equal(result[-1], loose[0])
     assert any("stay at rest" in w for w in deformer.warnings)
 
 
-def test_part_without_handle_stays_exactly_at_rest(woody):
+def test_part_without_handle_stays_exactly_at_rest(woody, options):
     vertices, triangles, ids = woody
     copy = vertices + [500.0, 0.0, 0.0]
     deformer = Deformer(
         np.vstack([vertices, copy]),
         np.vstack([triangles, triangles + len(vertices)]),
         np.r_[ids, -np.ones(len(vertices), int)],
+        **options,
     )
     result = deformer.deform(lift())
     np.testing.assert_array_equal(result[len(vertices) :], copy)
@@ -48,13 +55,13 @@ def test_part_without_handle_stays_exactly_at_rest(woody):
     assert any(f"{len(vertices)} vertices" in w for w in deformer.warnings)
 
 
-def test_loose_handle_vertex_still_lands_on_its_target(woody):
+def test_loose_handle_vertex_still_lands_on_its_target(woody, options):
     vertices, triangles, ids = woody
-    deformer = Deformer(np.vstack([vertices, [[0.0, 0.0, 0.0]]]), triangles, np.r_[ids, 1])
+    deformer = Deformer(np.vstack([vertices, [[0.0, 0.0, 0.0]]]), triangles, np.r_[ids, 1], **options)
     np.testing.assert_array_equal(deformer.deform(lift(3.0))[-1], [0.0, 0.0, 3.0])
 
 
-def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody):
+def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody, options):
     vertices, triangles, ids = woody
     n = len(vertices)
     # a coincident twin of vertex 0 in a zero-area face, a collinear (zero-area) face, and a needle
@@ -62,13 +69,13 @@ def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody):
     messy_vertices = np.vstack([vertices, extra_vertices])
     extra_faces = np.array([[0, n, 1], [1, n + 2, 2], [0, 1, n + 1], [3, 3, 4]])
     messy_triangles = np.vstack([triangles, extra_faces])
-    deformer = Deformer(messy_vertices, messy_triangles, np.r_[ids, -1, -1, -1])
+    deformer = Deformer(messy_vertices, messy_triangles, np.r_[ids, -1, -1, -1], **options)
     result = deformer.deform(lift())
     assert np.isfinite(result).all() and np.isfinite(deformer.smooth_deformed).all()
     assert any("zero-area" in w for w in deformer.warnings)
 
 
-def test_non_manifold_edge_and_ngon_fans_are_fine(woody):
+def test_non_manifold_edge_and_ngon_fans_are_fine(woody, options):
     """A fin on an inner edge (three faces share it) and a pentagon on another, fanned as the readers do."""
     vertices, triangles, ids = woody
     n = len(vertices)
@@ -80,7 +87,7 @@ def test_non_manifold_edge_and_ngon_fans_are_fine(woody):
     fan = fan_triangulate(pentagon, np.array([5]))
     assert len(fan) == 3 and (fan[:, 0] == ngon_edge[0]).all()
     faces = np.vstack([triangles, [[fin_edge[0], fin_edge[1], n]], fan])
-    result = Deformer(np.vstack([vertices, added]), faces, np.r_[ids, [-1] * 4]).deform(lift())
+    result = Deformer(np.vstack([vertices, added]), faces, np.r_[ids, [-1] * 4], **options).deform(lift())
     assert np.isfinite(result).all()
     assert not np.allclose(result[n:], np.vstack([vertices, added])[n:])  # the fin and the pentagon follow
 
