@@ -20,9 +20,6 @@ from .core.point_cache import PC2Writer
 from .core.seams import weld
 from .core.smooth_rest import default_detail_size
 
-#: The core's name of each stage the panel offers.
-CORE_STAGE = {"RESULT": "result", "REST": "rest", "SMOOTH": "smooth", "SMOOTH_DEFORMED": "smooth-deformed"}
-
 
 class Binding:
     """The in-memory state of one bound object: its deformer and what it last wrote.
@@ -530,7 +527,7 @@ def _stage_positions(binding, stage, transforms, rotations):
         positions = deformer.deform(transforms, out=binding.buffer, rotations=rotations.lower())
         layout.blend_into(positions, deformer.rest, transforms)
     else:
-        positions = deformer.stage(CORE_STAGE[stage], transforms, rotations=rotations.lower())
+        positions = deformer.stage(stage.lower(), transforms, rotations=rotations.lower())
     return layout.unweld(positions)
 
 

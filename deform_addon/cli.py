@@ -33,8 +33,8 @@ file formats:
                      "transforms": [H 4x4 row-major matrices; optional, identity],
                      "names": [H strings; optional]}
 
-stages: rest (the input), smooth (the smooth rest surface B), smooth-deformed (B' after
-the move), result (the deformed mesh S' = B' + details; the default).
+stages: rest (the input), smooth (the smooth rest surface B), smooth_deformed (B' after
+the move; smooth-deformed works too), result (the deformed mesh S' = B' + details; the default).
 
 quality at large motions:
   --detail-size L   features smaller than L (mesh units) ride along as details, larger shape
@@ -68,7 +68,13 @@ def _parser():
         "--def", dest="pose", metavar="FILE.def", help="the 4x4 transform of the label-2 handle (with --sel)"
     )
     parser.add_argument("-o", "--output", metavar="OUT", required=True, help="the mesh to write (.off, .obj or .ply)")
-    parser.add_argument("--stage", choices=STAGES, default="result", help="the surface to write (default: %(default)s)")
+    parser.add_argument(
+        "--stage",
+        choices=STAGES,
+        type=lambda name: name.replace("-", "_"),  # smooth-deformed, as the command line spelled it first
+        default="result",
+        help="the surface to write (default: %(default)s)",
+    )
     parser.add_argument(
         "--detail-size",
         metavar="L",

@@ -9,7 +9,7 @@ import pytest
 from helpers_data import REPO, SURVEY_SCENARIOS
 
 from deform_addon.cli import main
-from deform_addon.core import read_mesh, write_handles, write_mesh
+from deform_addon.core import Deformer, read_mesh, write_handles, write_mesh
 
 #: Output format per scenario, so that every writer is run once through the command line.
 OUTPUT_NAMES = {"bar": "bar.off", "cactus": "cactus.obj", "cylinder": "cylinder.ply", "plane": "plane.OFF"}
@@ -69,6 +69,18 @@ def test_smooth_stage_is_the_biharmonic_surface(tmp_path):
     expected = igl.harmonic(V, F, constrained, V[constrained], 2)
     diagonal = np.linalg.norm(V.max(axis=0) - V.min(axis=0))
     np.testing.assert_allclose(read_mesh(out)[0], expected, rtol=0, atol=1e-6 * diagonal)
+
+
+@pytest.mark.parametrize("spelling", ["smooth-deformed", "smooth_deformed"])
+def test_smooth_deformed_stage_takes_both_spellings(tmp_path, spelling):
+    mesh, sel, pose = SURVEY_SCENARIOS["bar"]
+    out = tmp_path / "smooth_deformed.off"
+    process = run_cli(mesh, "--sel", sel, "--def", pose, "-o", out, "--stage", spelling)
+    assert process.returncode == 0, process.stderr
+    V, F, labels, T = survey_inputs("bar")
+    ids = np.array([0, -1, 1])[labels]
+    expected = Deformer(V, F, ids).smooth_surface(np.stack([np.eye(4), T]))
+    np.testing.assert_allclose(read_mesh(out)[0], expected, rtol=0, atol=1e-6 * np.ptp(V))
 
 
 def test_handles_json_gives_the_same_result_as_sel_and_def(tmp_path):

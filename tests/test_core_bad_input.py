@@ -63,7 +63,7 @@ def test_zero_area_slivers_and_coincident_vertices_give_finite_results(woody):
     messy_triangles = np.vstack([triangles, extra_faces])
     deformer = Deformer(messy_vertices, messy_triangles, np.r_[ids, -1, -1, -1])
     result = deformer.deform(lift())
-    assert np.isfinite(result).all() and np.isfinite(deformer.smooth_deformed).all()
+    assert np.isfinite(result).all() and np.isfinite(deformer.smooth_surface(lift())).all()
     assert any("zero-area" in w for w in deformer.warnings)
 
 

@@ -51,8 +51,7 @@ def test_smooth_surfaces_equal_igl_harmonic(bar):
     moving = ids[c] == 1
     targets[moving] = apply(transforms[1], vertices[c][moving])
     expected = igl.harmonic(vertices, triangles, c, targets, 2)
-    deformer.deform(transforms)
-    np.testing.assert_allclose(deformer.smooth_deformed, expected, atol=1e-9 * scale)
+    np.testing.assert_allclose(deformer.smooth_surface(transforms), expected, atol=1e-9 * scale)
 
 
 def test_no_motion_gives_the_rest_mesh_exactly(bar):
@@ -134,12 +133,19 @@ def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
         SparseCholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), backend=backend)
 
 
-def test_single_precision_moves_stay_close_to_double(bar):
+def test_stages_do_not_depend_on_the_calls_before(bar):
     vertices, triangles, ids, transforms, deformer = bar
-    single = Deformer(vertices, triangles, ids, dtype=np.float32)
-    result = single.deform(transforms)
-    assert result.dtype == np.float32
-    np.testing.assert_allclose(result, deformer.deform(transforms), atol=1e-5 * np.ptp(vertices))
+    smooth = deformer.stage("smooth_deformed", transforms)
+    result = deformer.deform(transforms)
+    other = transforms.copy()
+    other[1, :3, 3] += 0.5
+    deformer.deform(other)
+    deformer.smooth_surface(other)
+    np.testing.assert_array_equal(deformer.stage("smooth_deformed", transforms), smooth)
+    np.testing.assert_array_equal(deformer.deform(transforms), result)
+    out = np.empty_like(result, dtype=np.float32)
+    assert deformer.deform(transforms, out=out) is out
+    np.testing.assert_array_equal(out, result.astype(np.float32))
 
 
 def test_rebind_with_new_handles_matches_a_fresh_bind():

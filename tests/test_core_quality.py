@@ -86,8 +86,8 @@ def test_rotations_can_be_asked_per_move():
     np.testing.assert_allclose(linear.deform(transforms, rotations="rigid"), rigid.deform(transforms), atol=1e-12)
     assert not np.allclose(rigid.deform(transforms), linear.deform(transforms), atol=1e-3)
     linear_smooth = linear.smooth_surface(transforms)
-    np.testing.assert_array_equal(rigid.stage("smooth-deformed", transforms, rotations="linear"), linear_smooth)
-    rigid_smooth = rigid.stage("smooth-deformed", transforms)  # B refined like S: a stage of its own
+    np.testing.assert_array_equal(rigid.stage("smooth_deformed", transforms, rotations="linear"), linear_smooth)
+    rigid_smooth = rigid.stage("smooth_deformed", transforms)  # B refined like S: a stage of its own
     assert not np.allclose(rigid_smooth, linear_smooth, atol=1e-3)
     np.testing.assert_array_equal(rigid_smooth[ids >= 0], linear_smooth[ids >= 0])
 

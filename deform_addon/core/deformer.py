@@ -17,6 +17,7 @@ Two options go past the course, both off by default (then the method is the cour
   The smooth deformed stage B' is the same refinement of B.
 """
 
+import threading
 import time
 
 import numpy as np
@@ -31,8 +32,8 @@ from .solver import BACKENDS, SparseCholesky
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_transforms
 
-#: The surfaces a deformer can give, in the order of the method.
-STAGES = ("rest", "smooth", "smooth-deformed", "result")
+#: The surfaces a deformer can give, in the order of the method (the add-on's stages are these in capitals).
+STAGES = ("rest", "smooth", "smooth_deformed", "result")
 
 #: How B' follows the handles: linear in their transforms (the course), or refined to turn rigidly.
 ROTATIONS = ("linear", "rigid")
@@ -54,11 +55,9 @@ class Deformer:
     rotations: ``"linear"`` (the course) or ``"rigid"``, the default of ``deform``;
     rigid_iterations: as-rigid-as-possible steps per rigid move;
     progress: optional callable taking the fraction of the bind done, in [0, 1];
-    n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex);
-    dtype: the float type of a move, ``np.float64`` (default) or ``np.float32``. The bind always runs
-    in double precision; single precision halves the memory of the basis and makes a move up to 20%
-    faster, at a relative error of 1e-7 to 1e-4 on well-shaped meshes, but where B has collapsed
-    into thin parts (edges near float32 resolution, as on the survey's cactus) its frames are lost.
+    n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex).
+    Everything runs in double precision (a float32 move was no faster, and lost the frames of thin
+    parts of B). A move reuses the deformer's work arrays: calls from several threads take turns.
 
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
@@ -75,13 +74,10 @@ class Deformer:
         rotations="linear",
         rigid_iterations=RIGID_ITERATIONS,
         progress=None,
-        dtype=np.float64,
         n_handles=None,
     ):
         started = time.perf_counter()
-        self.dtype = np.dtype(dtype)
-        if self.dtype not in (np.float32, np.float64):
-            raise ValueError(f"The move precision must be float32 or float64, not {self.dtype}.")
+        self._lock = threading.Lock()
         self.detail_size = _checked_detail_size(detail_size)
         self.rotations = _checked_rotations(rotations)
         self.rigid_iterations = int(rigid_iterations)
@@ -90,7 +86,6 @@ class Deformer:
         self._rest, self.triangles = check_mesh(vertices, triangles)
         self._rest.flags.writeable = False
         self._rest_t = np.ascontiguousarray(self._rest.T)
-        self._rest_t_move = self._rest_t.astype(self.dtype)
         self.timings = {}
         self._mesh_warnings = []
         self._prepare_mesh()
@@ -194,6 +189,7 @@ class Deformer:
         self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
         self._free = free
         self._constrained = constrained
+        self._lay_out_moves(free, handle_vertices, constrained)
         self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
         self.handle_ids = ids
         self.n_handles = n_handles
@@ -205,13 +201,32 @@ class Deformer:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
 
-    def _encode_details(self, phi_t):
-        """Compute B and store the details ``S - B`` of the free vertices in frames of B (in float64).
+    def _lay_out_moves(self, free, handle_vertices, constrained):
+        """Order the columns of a move's work arrays: the free vertices, the handles', then the rest.
 
-        phi_t: the basis transposed, ``(4H, n_f)`` float64; kept in the move precision only.
+        A move then writes the basis product and the details into contiguous columns instead of
+        scattering them, and gathers the result into the mesh's order once, at the end.
         """
+        n = len(self._rest)
+        others = np.ones(n, dtype=bool)
+        others[free] = others[handle_vertices] = False
+        order = np.concatenate([free, handle_vertices, np.flatnonzero(others)])
+        self._column_of = np.empty(n, dtype=np.intp)
+        self._column_of[order] = np.arange(n)
+        self._handle_columns = slice(len(free), len(free) + len(handle_vertices))
+        self._constrained_columns = self._column_of[constrained]
+        self._smooth_work = np.ascontiguousarray(self._rest_t[:, order])  # B' by column, (3, n)
+        self._result_work = self._smooth_work.copy()  # S' by column; the other vertices stay at rest
+
+    def _encode_details(self, phi_t):
+        """Compute B and store the details ``S - B`` of the free vertices in frames of B.
+
+        phi_t: the basis transposed, ``(4H, n_f)`` float64.
+        """
+        self._phi_t = phi_t
         identity = np.broadcast_to(np.eye(4), (self.n_handles, 4, 4))
-        smooth_t, _smooth_free = self._smooth_by_axis(identity, phi_t, self._rest_t)
+        self._smooth_into(identity, self._smooth_work)
+        smooth_t = self._smooth_work[:, self._column_of]
         self._details = Details(
             self.triangles,
             self._free,
@@ -220,40 +235,37 @@ class Deformer:
             self._edge_i,
             self._edge_j,
             self._lost_tangent_sq,
-            self.dtype,
+            self._column_of,
         )
         self.smooth_rest = _frozen_rows(smooth_t)
         self._smooth_rest_t = smooth_t
-        self._smooth_deformed_t, self._smooth_deformed = smooth_t, self.smooth_rest
-        self._phi_t_move = phi_t.astype(self.dtype, copy=False)
 
     # ---------------------------------------------------------------- deforming
-    def _smooth_by_axis(self, transforms, phi_t, rest_t):
-        """Return B' stored by axis, ``(3, n)``, and its free part, ``(3, n_f)``.
+    def _smooth_into(self, transforms, smooth_work):
+        """Write B' into the columns of ``smooth_work`` (``(3, n)``, see ``_lay_out_moves``).
 
-        transforms: checked ``(H, 4, 4)``; phi_t: ``(4H, n_f)``; rest_t: ``(3, n)``, both of one dtype.
+        transforms: checked ``(H, 4, 4)``. Returns the view of its free columns, ``(3, n_f)``; the
+        columns of vertices neither free nor in a handle are left as they are (at rest).
         """
-        positions_t = rest_t.copy()
-        smooth_free = stacked_transforms(transforms).T.astype(phi_t.dtype) @ phi_t
+        n_free = len(self._free)
+        smooth_free = smooth_work[:, :n_free]
+        np.matmul(stacked_transforms(transforms).T, self._phi_t, out=smooth_free)
         bounds = self._handle_bounds
-        targets = np.empty((3, len(self._handle_vertices)))
         for h in range(self.n_handles):
             block = slice(bounds[h], bounds[h + 1])
-            targets[:, block] = transforms[h, :3, :] @ self._handle_rest_t[:, block]
-        for axis in range(3):
-            positions_t[axis, self._free] = smooth_free[axis]
-            positions_t[axis, self._handle_vertices] = targets[axis]
-        return positions_t, smooth_free
+            columns = slice(n_free + bounds[h], n_free + bounds[h + 1])
+            np.matmul(transforms[h, :3, :], self._handle_rest_t[:, block], out=smooth_work[:, columns])
+        return smooth_free
 
-    def _moved_smooth(self, transforms, rotations):
-        """Return B' by axis, ``(3, n)``, and its free part, ``(3, n_f)``, for checked transforms."""
-        smooth_t, smooth_free = self._smooth_by_axis(transforms, self._phi_t_move, self._rest_t_move)
-        if rotations == "rigid" and len(self._free):
-            smooth_free = self._refine_rigidly(smooth_t, "smooth", transforms)
-        return smooth_t, smooth_free
+    def _gather(self, work, out=None, dtype=np.float64):
+        """Return the ``(n, 3)`` positions of the ``(3, n)`` work columns in the mesh's order (into out)."""
+        out = np.empty((len(self._rest), 3), dtype=dtype) if out is None else out
+        for axis in range(3):  # faster than one take of (3, n) and a transposed copy
+            out[:, axis] = work[axis][self._column_of]
+        return out
 
-    def _refine_rigidly(self, positions_t, surface, transforms):
-        """Move the free columns of ``(3, n)`` positions to their rigid places; return them, ``(3, n_f)``.
+    def _refine_rigidly(self, work, surface, transforms):
+        """Move the free columns of the ``(3, n)`` work columns to their rigid places (in place).
 
         The handle columns hold the targets already. surface: ``"rest"`` keeps S rigid (the result),
         ``"smooth"`` keeps B rigid (the smooth deformed stage); transforms: the checked ``(H, 4, 4)``.
@@ -261,18 +273,17 @@ class Deformer:
         turns instead of pinching, and the start positions do not matter); the others fit them.
         """
         rigid = self._rigid_system(surface)
-        weights = self._phi_t_move[3::4].astype(np.float64)  # (H, n_f); each column sums to 1
+        n_free = len(self._free)
+        weights = self._phi_t[3::4]  # (H, n_f); each column sums to 1
         own_handle = np.zeros((self.n_handles, len(self._constrained)))
         own_handle[self.handle_ids[self._constrained], np.arange(len(self._constrained))] = 1.0
-        free_part = rigid.refine(
-            positions_t[:, self._free],
-            positions_t[:, self._constrained],
+        work[:, :n_free] = rigid.refine(
+            work[:, :n_free],
+            work[:, self._constrained_columns],
             self.rigid_iterations,
             start_free=blended_rotations(transforms, weights),
             start_fixed=blended_rotations(transforms, own_handle),
-        ).astype(positions_t.dtype, copy=False)
-        positions_t[:, self._free] = free_part
-        return free_part
+        )
 
     def _rigid_system(self, surface):
         """Return the ``RigidRefinement`` keeping S (``"rest"``) or B (``"smooth"``) rigid, built once.
@@ -297,44 +308,44 @@ class Deformer:
         return self._rigid[surface]
 
     def smooth_surface(self, transforms, *, rotations=None):
-        """Return B', ``(n, 3)``, for ``(H, 4, 4)`` handle transforms, without adding the details.
+        """Return B', ``(n, 3)`` (read-only), for ``(H, 4, 4)`` handle transforms, without the details.
 
         rotations: ``"linear"`` or ``"rigid"`` (B' refined to keep B as rigid as possible); the
         deformer's ``rotations`` by default.
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
-        return _frozen_rows(self._moved_smooth(T, rotations)[0])
+        with self._lock:
+            self._smooth_into(T, self._smooth_work)
+            if rotations == "rigid" and len(self._free):
+                self._refine_rigidly(self._smooth_work, "smooth", T)
+            smooth = self._gather(self._smooth_work)
+        smooth.flags.writeable = False
+        return smooth
 
     def deform(self, transforms, out=None, *, rotations=None):
-        """Return S', ``(n, 3)`` of ``dtype``, for ``(H, 4, 4)`` transforms of the rest positions.
+        """Return S', ``(n, 3)`` float64, for ``(H, 4, 4)`` transforms of the rest positions.
 
         A handle transform T maps a rest position p to ``T [p; 1]``. out: an optional ``(n, 3)``
         array to write the result into (any float type, for example Blender's float32 buffer).
         rotations: ``"linear"`` (B' plus the details in its frames) or ``"rigid"`` (the whole mesh
         refined to keep S as rigid as possible, which keeps its details by itself); the deformer's
-        ``rotations`` by default. Also makes ``smooth_deformed`` the linear B' of this move.
+        ``rotations`` by default. B' itself is ``smooth_surface`` (or ``stage("smooth_deformed", T)``).
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
         if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
-            self._smooth_deformed_t, self._smooth_deformed = self._smooth_rest_t, self.smooth_rest
-            return _copy_into(self._rest, out, self.dtype)
-        smooth_t, smooth_free = self._smooth_by_axis(T, self._phi_t_move, self._rest_t_move)
-        result_t = smooth_t.copy()
-        if rotations == "rigid" and len(self._free):
-            self._refine_rigidly(result_t, "rest", T)
-        else:
-            self._details.decode_into(result_t, smooth_t, smooth_free)
-        self._smooth_deformed_t, self._smooth_deformed = smooth_t, None
-        return _copy_into(result_t.T, out, self.dtype)
-
-    @property
-    def smooth_deformed(self):
-        """B' of the last ``deform``, ``(n, 3)`` (read-only); B before the first."""
-        if self._smooth_deformed is None:
-            self._smooth_deformed = _frozen_rows(self._smooth_deformed_t)
-        return self._smooth_deformed
+            return _copy_into(self._rest, out)
+        with self._lock:
+            smooth_work, result_work = self._smooth_work, self._result_work
+            smooth_free = self._smooth_into(T, smooth_work)
+            result_work[:, self._handle_columns] = smooth_work[:, self._handle_columns]
+            if rotations == "rigid" and len(self._free):
+                result_work[:, : len(self._free)] = smooth_free  # the start (what 0 steps give)
+                self._refine_rigidly(result_work, "rest", T)
+            else:
+                self._details.decode_into(result_work, smooth_work, smooth_free)
+            return self._gather(result_work, out)
 
     def stage(self, name, transforms=None, *, rotations=None):
         """Return the ``(n, 3)`` surface of one stage of ``STAGES``; the deformed ones need transforms.
@@ -349,8 +360,8 @@ class Deformer:
             raise ValueError(f"Unknown stage {name!r}; choose one of {', '.join(STAGES)}.")
         if transforms is None:
             raise ValueError(f"The stage {name!r} needs the handle transforms.")
-        if name == "smooth-deformed":
-            return self.smooth_surface(transforms, rotations=rotations)
+        if name == "smooth_deformed":
+            return np.array(self.smooth_surface(transforms, rotations=rotations))
         return self.deform(transforms, rotations=rotations)
 
     # --------------------------------------------------------------- read-only
@@ -371,7 +382,7 @@ class Deformer:
     @property
     def basis(self):
         """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
-        return self._phi_t_move.T
+        return self._phi_t.T
 
 
 def _checked_detail_size(detail_size):
@@ -415,9 +426,9 @@ def _frozen_rows(positions_t):
     return rows
 
 
-def _copy_into(positions, out, dtype):
-    """Return ``(n, 3)`` positions copied into ``out``, or into a new C-ordered array of dtype."""
+def _copy_into(positions, out):
+    """Return ``(n, 3)`` positions copied into ``out``, or into a new C-ordered float64 array."""
     if out is None:
-        return np.array(positions, dtype=dtype, order="C")
+        return np.array(positions, dtype=np.float64, order="C")
     out[...] = positions
     return out

@@ -5,6 +5,8 @@ contiguous memory: on the 40k-vertex bumpy plane this makes a normal update four
 the same code on ``(n, 3)`` rows.
 """
 
+import copy
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -15,11 +17,10 @@ class VertexNormals:
     This is libigl's ``per_vertex_normals`` with its default (area) weighting, restricted to the
     vertices asked for, so a move touches only the faces around them.
 
-    triangles: ``(m, 3)`` int; vertices: ``(k,)`` int, the vertices the normals are wanted for;
-    dtype: the float type of the positions it will be given.
+    triangles: ``(m, 3)`` int; vertices: ``(k,)`` int, the vertices the normals are wanted for.
     """
 
-    def __init__(self, triangles, vertices, n_vertices, dtype=np.float64):
+    def __init__(self, triangles, vertices, n_vertices):
         row_of = np.full(n_vertices, -1, dtype=np.int64)
         row_of[vertices] = np.arange(len(vertices))
         touching = (row_of[triangles] >= 0).any(axis=1)
@@ -29,9 +30,15 @@ class VertexNormals:
         face_of_corner = np.repeat(np.arange(len(corners)), 3)
         keep = corner_rows >= 0
         self._incidence_t = sp.csr_matrix(
-            (np.ones(int(keep.sum()), dtype=dtype), (face_of_corner[keep], corner_rows[keep])),
+            (np.ones(int(keep.sum())), (face_of_corner[keep], corner_rows[keep])),
             shape=(len(corners), len(vertices)),
         ).T.tocsr()
+
+    def relabelled(self, column_of):
+        """Return this operator for positions whose vertex i is stored in column ``column_of[i]``."""
+        other = copy.copy(self)
+        other._corners = [np.ascontiguousarray(column_of[corner]) for corner in self._corners]
+        return other
 
     def __call__(self, positions_t):
         """Return the ``(3, k)`` unit normals for positions stored by axis, ``(3, n)``."""
