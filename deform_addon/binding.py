@@ -349,14 +349,10 @@ def bind(ob, progress=None):
     warnings = problems + deformer.warnings
     if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
         warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
-    binding = Binding(
-        deformer,
-        mesh_data.topology_fingerprint(mesh),
-        handle_signature(ob),
-        detail_setting(settings),
-        warnings,
-        layout,
-    )
+    topology = mesh_data.Topology(mesh)
+    signature = handle_signature(ob)
+    binding = Binding(deformer, topology.fingerprint(), signature, detail_setting(settings), warnings, layout)
+    binding.topology = topology  # what ensure_binding compares on every update, instead of the checksum
     binding.stamp = settings.bind_stamp = uuid.uuid4().hex
     forget_deleted(bpy.data.objects)
     _bindings[_key(ob)] = binding
@@ -381,14 +377,18 @@ def ensure_binding(ob):
     settings = ob.detail_deform
     if not settings.is_bound:
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
-    fingerprint = mesh_data.topology_fingerprint(ob.data)
+    topology = mesh_data.Topology(ob.data)
+    binding = _bindings.get(_key(ob))
+    if binding is not None and binding.fingerprint == settings.topology_hash and binding.topology == topology:
+        fingerprint = binding.fingerprint  # the same topology as bound: no checksum to compute
+    else:
+        fingerprint = topology.fingerprint()
     if fingerprint != settings.topology_hash:
         check_rest_fits(ob)
         raise ValueError(
             f"The faces of {ob.name} changed since it was bound: "
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
-    binding = _bindings.get(_key(ob))
     if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
         binding = bind(ob)
     return binding
