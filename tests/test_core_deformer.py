@@ -7,6 +7,7 @@ import scipy.sparse.linalg as spla
 from helpers_data import COURSE, SURVEY_SCENARIOS
 
 from deform_addon.core import Deformer
+from deform_addon.core.bilaplacian import mesh_operators
 from deform_addon.core.handle_files import read_def, read_sel, survey_handles
 from deform_addon.core.mesh_io import read_mesh
 from deform_addon.core.solver import BACKENDS, SparseCholesky
@@ -122,6 +123,22 @@ def test_every_solver_backend_gives_the_same_solution(bar):
         np.testing.assert_allclose(A_ff @ x, b, atol=1e-6 * np.abs(b).max(), err_msg=backend)
         np.testing.assert_allclose(x, reference, rtol=0, atol=1e-9 * np.abs(reference).max(), err_msg=backend)
     np.testing.assert_allclose(solutions["cvxopt"], solutions["cholespy"], rtol=0, atol=1e-9 * np.abs(reference).max())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
+    import scipy.sparse as sp
+
+    vertices, triangles = read_mesh(COURSE / "bar.off")
+    energy = mesh_operators(vertices, triangles).energy
+    free = np.arange(20, len(vertices))
+    matrix = energy[free][:, free].tocsc()
+    diagonal = np.linspace(1.0, 2.0, len(free)) * abs(matrix.diagonal()).mean()
+    right = np.random.default_rng(3).normal(size=(len(free), 3))
+    factor = SparseCholesky(matrix, backend=backend)
+    factor.refactor_with_diagonal(diagonal)
+    expected = spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
+    np.testing.assert_allclose(factor.solve(right), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

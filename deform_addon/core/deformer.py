@@ -27,7 +27,7 @@ from .arap import RigidRefinement, blended_rotations
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .details import Details
-from .smooth_rest import carry_offset, smooth_rest_free
+from .smooth_rest import carry_offset, smooth_rest_free, system_matrix
 from .solver import BACKENDS, SparseCholesky
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_transforms
@@ -147,6 +147,7 @@ class Deformer:
             warnings.append(f"Handles {empty.tolist()} have no vertex; their transforms have no effect.")
 
         report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
+        self.timings["detail size"] = 0.0
         if len(free):
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
@@ -155,32 +156,26 @@ class Deformer:
             if progress:
                 progress(0.1)
             basis_started = time.perf_counter()
-            phi_t = handle_basis(
-                factor,
-                restrict(self._energy, free_c, constrained_c),
-                self._rest[constrained],
-                ids[constrained],
-                n_handles,
-                report,
-            )
+            coupling = restrict(self._energy, free_c, constrained_c)
+            phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
+            if self.detail_size > 0:
+                smooth_started = time.perf_counter()
+                smooth_free_t = smooth_rest_free(
+                    self._operators.mass[free_c],
+                    self._rest[free],
+                    coupling,
+                    self._rest[constrained],
+                    self.detail_size,
+                    lambda pull: _refactored(factor, pull, lambda: system_matrix(self._energy, free_c, pull), warnings),
+                )
+                identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
+                carry_offset(phi_t, smooth_free_t - identity @ phi_t)
+                self.timings["detail size"] = time.perf_counter() - smooth_started
+            del factor
         else:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
-        self.timings["detail size"] = 0.0
-        if self.detail_size > 0 and len(free):
-            smooth_started = time.perf_counter()
-            smooth_free_t = smooth_rest_free(
-                self._operators,
-                self._rest[self._solvable],
-                self._compact[free],
-                self._compact[constrained],
-                self.detail_size,
-                lambda matrix: _factor_with_fallback(matrix, warnings),
-            )
-            identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
-            carry_offset(phi_t, smooth_free_t - identity @ phi_t)
-            self.timings["detail size"] = time.perf_counter() - smooth_started
 
         order = np.argsort(ids[is_handle], kind="stable")
         handle_vertices = np.flatnonzero(is_handle)[order]
@@ -411,12 +406,29 @@ def _factor_with_fallback(matrix, warnings, backend=None):
     smooth surface far below what is visible. ``warnings`` gets a sentence when that happens.
     """
     try:
-        return SparseCholesky(matrix, backend)
+        factor = SparseCholesky(matrix, backend)
+        factor.shift = 0.0
     except ValueError:
         shift = 1e-9 * float(matrix.diagonal().mean())
         factor = SparseCholesky(matrix + shift * sp.identity(matrix.shape[0], format="csc"), backend)
+        factor.shift = shift
         warnings.append("The smoothing system was regularised slightly: the mesh has near-degenerate triangles.")
+    return factor
+
+
+def _refactored(factor, diagonal, matrix, warnings):
+    """Return ``factor`` (of ``_factor_with_fallback``) refactored for its matrix plus ``diag(diagonal)``.
+
+    It keeps the symbolic analysis (see ``SparseCholesky.refactor_with_diagonal``) and takes any
+    regularising shift back out; if the sum is not positive definite as it is, ``matrix()`` (the sum)
+    is factored anew with the fallback.
+    """
+    try:
+        factor.refactor_with_diagonal(diagonal - factor.shift)
+        factor.shift = 0.0
         return factor
+    except ValueError:
+        return _factor_with_fallback(matrix(), warnings)
 
 
 def _frozen_rows(positions_t):

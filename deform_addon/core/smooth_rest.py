@@ -49,14 +49,19 @@ def carry_offset(phi_t, offset_t):
         phi_t[4 * h : 4 * h + 3] += phi_t[4 * h + 3] * offset_t
 
 
-def smooth_rest_free(operators, rest, free, constrained, detail_size, factor):
+def smooth_rest_free(mass_free, rest_free, coupling, rest_constrained, detail_size, factor):
     """Return ``B_f`` by axis, ``(3, n_f)`` float64, for detail size ``L = detail_size > 0``.
 
-    operators: the ``MeshOperators`` of the solvable vertices; rest: ``(n_s, 3)`` their rest positions;
-    free, constrained: ``(n_f,)``, ``(n_c,)`` int indices among them; factor: a callable returning a
-    ``SparseCholesky`` of a sparse matrix.
+    mass_free: ``(n_f,)`` the Voronoi masses of the free vertices; rest_free, rest_constrained:
+    ``(n_f, 3)``, ``(n_c, 3)`` rest positions; coupling: ``A_fc``, ``(n_f, n_c)`` sparse; factor: a
+    callable taking the pull ``(n_f,)`` and returning a ``SparseCholesky`` of ``A_ff + diag(pull)``
+    (the deformer refactors the one of ``A_ff`` it has: same pattern).
     """
-    pull = operators.mass[free] / detail_size**4
-    system = restrict(operators.energy, free, free) + sp.diags(pull, format="csc")
-    right = pull[:, None] * rest[free] - restrict(operators.energy, free, constrained) @ rest[constrained]
-    return factor(system).solve(right).T
+    pull = mass_free / detail_size**4
+    right = pull[:, None] * rest_free - coupling @ rest_constrained
+    return factor(pull).solve(right).T
+
+
+def system_matrix(energy, free, pull):
+    """Return ``A_ff + diag(pull)``, ``(n_f, n_f)`` CSC: the system of ``smooth_rest_free``."""
+    return restrict(energy, free, free) + sp.diags(pull, format="csc")

@@ -44,15 +44,42 @@ class SparseCholesky:
         self.backend = backend or BACKENDS[0]
         if self.backend not in BACKENDS:
             raise ValueError(f"The solver {self.backend!r} is not installed; choose one of {', '.join(BACKENDS)}.")
-        lower = _lower_triangle(matrix)
-        self.size = lower.shape[0]
+        self._lower = _lower_triangle(matrix)
+        self.size = self._lower.shape[0]
         try:
             if self.backend == "cvxopt":
-                self._factor = _cvxopt_factor(lower)
+                self._triplets = _cvxopt_triplets(self._lower)
+                self._factor = _cvxopt_cholmod.symbolic(self._triplets, uplo="L")
+                _cvxopt_cholmod.numeric(self._triplets, self._factor)
             else:
-                self._factor = CholeskySolverD(
-                    self.size, lower.indptr.astype(np.int32), lower.indices.astype(np.int32), lower.data, MatrixType.CSC
-                )
+                self._factor = _cholespy_factor(self._lower)
+        except (ArithmeticError, ValueError):
+            raise ValueError(NOT_POSITIVE_DEFINITE) from None
+
+    def refactor_with_diagonal(self, diagonal):
+        """Become the factor of the matrix plus ``diag(diagonal)`` (``(n,)``); this one is lost.
+
+        The sparsity pattern stays (the diagonal is in it), so cvxopt keeps its symbolic analysis (the
+        fill-reducing ordering) and its matrix, and only redoes the numeric factorisation. Raises
+        ``ValueError`` if the sum is not positive definite; the factor is unusable then.
+        """
+        lower = self._lower
+        on_diagonal = lower.indices == np.repeat(np.arange(self.size), np.diff(lower.indptr))
+        if on_diagonal.sum() != self.size:
+            raise ValueError("The matrix lacks diagonal entries, so a diagonal cannot be added to its factor.")
+        lower = lower.copy()
+        lower.data[on_diagonal] += diagonal
+        self._lower = lower
+        try:
+            if self.backend == "cvxopt" and len(self._triplets.V) == lower.nnz:
+                self._triplets.V = _cvxopt_matrix(lower.data)  # the values in the same (column) order
+                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+            elif self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
+                self._triplets = _cvxopt_triplets(lower)
+                self._factor = _cvxopt_cholmod.symbolic(self._triplets, uplo="L")
+                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+            else:
+                self._factor = _cholespy_factor(lower)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
@@ -78,20 +105,24 @@ def _lower_triangle(matrix):
     return lower
 
 
-def _cvxopt_factor(lower):
-    """Return cvxopt's CHOLMOD factor of the matrix whose lower triangle is ``lower`` (CSC).
+def _cholespy_factor(lower):
+    """Return cholespy's factor of the matrix whose lower triangle is ``lower`` (sorted CSC)."""
+    return CholeskySolverD(
+        lower.shape[0], lower.indptr.astype(np.int32), lower.indices.astype(np.int32), lower.data, MatrixType.CSC
+    )
+
+
+def _cvxopt_triplets(lower):
+    """Return ``lower`` (sorted CSC) as a cvxopt sparse matrix, whose values are in the same order.
 
     The triplets go to cvxopt as numpy arrays through the buffer protocol, not as Python lists. Its
     integer matrices hold ``Py_ssize_t`` (``np.intp``: 64-bit on Linux, macOS and Windows alike, where
     C ``long`` and so ``np.dtype('l')`` is 32-bit), so the indices are copied once, without a conversion.
     """
     coo = lower.tocoo()
-    triplets = _cvxopt_spmatrix(
+    return _cvxopt_spmatrix(
         _cvxopt_matrix(coo.data),
         _cvxopt_matrix(coo.row.astype(np.intp)),
         _cvxopt_matrix(coo.col.astype(np.intp)),
         lower.shape,
     )
-    factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
-    _cvxopt_cholmod.numeric(triplets, factor)
-    return factor
