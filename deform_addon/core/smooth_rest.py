@@ -33,9 +33,13 @@ def default_detail_size(vertices, triangles):
 
     vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int (checked).
     """
-    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(triangles)]
-    edges = corners - np.roll(corners, 1, axis=1)
-    return DEFAULT_DETAIL_EDGES * float(np.sqrt((edges * edges).sum(axis=2)).mean())
+    by_axis = np.asarray(vertices, dtype=np.float64).T
+    triangles = np.asarray(triangles)
+    lengths_sq = np.empty(triangles.shape)  # (m, 3): corner k to corner k - 1, summed x, y, z in turn
+    for k in range(3):
+        dx, dy, dz = (np.take(row, triangles[:, k]) - np.take(row, triangles[:, k - 1]) for row in by_axis)
+        lengths_sq[:, k] = dx * dx + dy * dy + dz * dz
+    return DEFAULT_DETAIL_EDGES * float(np.sqrt(lengths_sq).mean())
 
 
 def carry_offset(phi_t, offset_t):
