@@ -15,7 +15,7 @@ from blender_scene import (
 )
 from mathutils import Matrix
 
-from deform_addon.core import Deformer
+from deform_addon.core import STAGES, Deformer
 
 
 @pytest.fixture
@@ -60,6 +60,11 @@ def test_bind_update_matches_core_and_reset_restores(bent_grid, method):
 
     assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def test_the_panel_offers_the_core_stages_in_capitals(glue):
+    identifiers = {identifier for identifier, _name, _description in glue.properties.STAGE_ITEMS}
+    assert identifiers == {stage.upper() for stage in STAGES}
 
 
 def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):
