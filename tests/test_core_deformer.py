@@ -165,6 +165,19 @@ def test_stages_do_not_depend_on_the_calls_before(bar):
     np.testing.assert_array_equal(out, result.astype(np.float32))
 
 
+def test_moves_from_several_threads_take_turns_over_the_work_arrays(bar):
+    from concurrent.futures import ThreadPoolExecutor
+
+    vertices, triangles, ids, transforms, deformer = bar
+    poses = [transforms, transforms.copy()]
+    poses[1][1, :3, 3] += 0.3
+    expected = [deformer.deform(pose) for pose in poses]
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(lambda k: deformer.deform(poses[k % 2]), range(16)))
+    for k, result in enumerate(results):
+        np.testing.assert_array_equal(result, expected[k % 2])
+
+
 def test_rebind_with_new_handles_matches_a_fresh_bind():
     vertices, triangles = read_mesh(COURSE / "woody-lo.off")
     first = np.where(vertices[:, 1] > np.percentile(vertices[:, 1], 90), 0, -1)

@@ -122,8 +122,13 @@ class Deformer:
     def rebind(self, handle_ids, *, progress=None, n_handles=None):
         """Factor the system for a new handle assignment (``(n,)`` int, as in the constructor).
 
-        The mesh matrices are kept; this is what to call when handle membership changes.
+        The mesh matrices are kept; this is what to call when handle membership changes. A move
+        in another thread waits for it.
         """
+        with self._lock:
+            self._rebind(handle_ids, progress, n_handles)
+
+    def _rebind(self, handle_ids, progress, n_handles):
         started = time.perf_counter()
         n = len(self._rest)
         ids = check_handle_ids(handle_ids, n, n_handles)
