@@ -24,15 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
+from deform_addon.core import STAGES as CORE_STAGES
 from scripts import make_sample_blends, render
 
-#: (stage property value, file stem, label) in the order of the method.
-STAGES = (
-    ("REST", "rest", "S: rest"),
-    ("SMOOTH", "smooth", "B: smooth"),
-    ("SMOOTH_DEFORMED", "smooth_deformed", "B': smooth deformed"),
-    ("RESULT", "result", "S': result"),
-)
+#: The picture label of each of the core's stages.
+LABELS = {"rest": "S: rest", "smooth": "B: smooth", "smooth_deformed": "B': smooth deformed", "result": "S': result"}
+
+#: (stage property value, file stem, label) in the order of the method: the core's names, in capitals
+#: for the panel's property.
+STAGES = tuple((name.upper(), name, LABELS[name]) for name in CORE_STAGES)
 
 
 def scenario_blends(folder):
