@@ -7,6 +7,7 @@ import scipy.sparse.linalg as spla
 from helpers_data import COURSE, SURVEY_SCENARIOS
 
 from deform_addon.core import Deformer
+from deform_addon.core.bilaplacian import mesh_operators
 from deform_addon.core.handle_files import read_def, read_sel, survey_handles
 from deform_addon.core.mesh_io import read_mesh
 from deform_addon.core.solver import BACKENDS, SparseCholesky
@@ -51,8 +52,7 @@ def test_smooth_surfaces_equal_igl_harmonic(bar):
     moving = ids[c] == 1
     targets[moving] = apply(transforms[1], vertices[c][moving])
     expected = igl.harmonic(vertices, triangles, c, targets, 2)
-    deformer.deform(transforms)
-    np.testing.assert_allclose(deformer.smooth_deformed, expected, atol=1e-9 * scale)
+    np.testing.assert_allclose(deformer.smooth_surface(transforms), expected, atol=1e-9 * scale)
 
 
 def test_no_motion_gives_the_rest_mesh_exactly(bar):
@@ -126,6 +126,22 @@ def test_every_solver_backend_gives_the_same_solution(bar):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
+    import scipy.sparse as sp
+
+    vertices, triangles = read_mesh(COURSE / "bar.off")
+    energy = mesh_operators(vertices, triangles).energy
+    free = np.arange(20, len(vertices))
+    matrix = energy[free][:, free].tocsc()
+    diagonal = np.linspace(1.0, 2.0, len(free)) * abs(matrix.diagonal()).mean()
+    right = np.random.default_rng(3).normal(size=(len(free), 3))
+    factor = SparseCholesky(matrix, backend=backend)
+    factor.refactor_with_diagonal(diagonal)
+    expected = spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
+    np.testing.assert_allclose(factor.solve(right), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
     """cvxopt raises ArithmeticError and cholespy ValueError; both become the same ValueError."""
     import scipy.sparse as sp
@@ -134,12 +150,32 @@ def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
         SparseCholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), backend=backend)
 
 
-def test_single_precision_moves_stay_close_to_double(bar):
+def test_stages_do_not_depend_on_the_calls_before(bar):
     vertices, triangles, ids, transforms, deformer = bar
-    single = Deformer(vertices, triangles, ids, dtype=np.float32)
-    result = single.deform(transforms)
-    assert result.dtype == np.float32
-    np.testing.assert_allclose(result, deformer.deform(transforms), atol=1e-5 * np.ptp(vertices))
+    smooth = deformer.stage("smooth_deformed", transforms)
+    result = deformer.deform(transforms)
+    other = transforms.copy()
+    other[1, :3, 3] += 0.5
+    deformer.deform(other)
+    deformer.smooth_surface(other)
+    np.testing.assert_array_equal(deformer.stage("smooth_deformed", transforms), smooth)
+    np.testing.assert_array_equal(deformer.deform(transforms), result)
+    out = np.empty_like(result, dtype=np.float32)
+    assert deformer.deform(transforms, out=out) is out
+    np.testing.assert_array_equal(out, result.astype(np.float32))
+
+
+def test_moves_from_several_threads_take_turns_over_the_work_arrays(bar):
+    from concurrent.futures import ThreadPoolExecutor
+
+    vertices, triangles, ids, transforms, deformer = bar
+    poses = [transforms, transforms.copy()]
+    poses[1][1, :3, 3] += 0.3
+    expected = [deformer.deform(pose) for pose in poses]
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(lambda k: deformer.deform(poses[k % 2]), range(16)))
+    for k, result in enumerate(results):
+        np.testing.assert_array_equal(result, expected[k % 2])
 
 
 def test_rebind_with_new_handles_matches_a_fresh_bind():
