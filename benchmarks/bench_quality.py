@@ -118,12 +118,8 @@ def budgets(sizes=(40000, 160000)):
         case = Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
         for method, values in OURS.items():
             run = measure.measure_ours(case, 7, settings_values=values, method=method)
-            rows.append(
-                {"case": case.mesh, "vertices": case.n_vertices, **{k: run[k] for k in ("method", "bind_s", "move_ms")}}
-            )
-            print(
-                f"budget {case.mesh} {method}: bind {run['bind_s']:.2f} s, update {run['move_ms']:.0f} ms", flush=True
-            )
+            rows.append({"case": case.mesh, "vertices": case.n_vertices, **run.as_row()})
+            print(f"budget {case.mesh} {method}: bind {run.bind_s:.2f} s, update {run.move_ms:.0f} ms", flush=True)
     return rows
 
 
