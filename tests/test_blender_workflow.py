@@ -194,3 +194,28 @@ def test_detail_size_auto_at_bind_and_a_hand_chosen_size_rebinds(bent_grid, glue
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     assert glue.binding.ensure_binding(ob).deformer.detail_size == pytest.approx(auto, rel=1e-6)
     np.testing.assert_allclose(positions(ob), before, atol=1e-6)
+
+
+def test_quality_settings_and_the_rigid_result_survive_save_and_reopen(bent_grid, tmp_path):
+    ob, empty, vertices = bent_grid
+    settings = ob.detail_deform
+    settings.detail_size_auto = False
+    settings.detail_size = 0.25
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    empty.rotation_euler = (0.0, 1.2, 0.0)  # a strong bend of the tip
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    shown = positions(ob)
+    path = str(tmp_path / "bound.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    settings = ob.detail_deform
+    assert settings.rotations == "RIGID" and not settings.detail_size_auto
+    assert settings.detail_size == pytest.approx(0.25)
+    np.testing.assert_array_equal(positions(ob), shown)  # the file keeps the deformed shape
+    bpy.context.view_layer.objects.active = ob
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebuilt from the file: the same result
+    np.testing.assert_allclose(positions(ob), shown, atol=1e-6)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
