@@ -438,7 +438,8 @@ def remember_space(ob, positions, choose_probes=False):
         rest = positions if rest is None else rest
         settings.probe_indices = [int(i) for i in np.concatenate([rest.argmin(axis=0), rest.argmax(axis=0)])]
     settings.written_matrix = ob.matrix_world
-    settings.written_probe = np.asarray(positions, dtype=np.float64)[list(settings.probe_indices)].ravel().tolist()
+    probes = np.asarray(positions)[list(settings.probe_indices)]  # six rows, not the whole mesh, to float
+    settings.written_probe = probes.astype(np.float64).ravel().tolist()
     settings.has_written = True
 
 
