@@ -3,6 +3,7 @@
 import igl
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from helpers_data import COURSE, SURVEY_SCENARIOS
 
@@ -125,10 +126,28 @@ def test_every_solver_backend_gives_the_same_solution(bar):
     np.testing.assert_allclose(solutions["cvxopt"], solutions["cholespy"], rtol=0, atol=1e-9 * np.abs(reference).max())
 
 
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_kind_of_right_side_gives_the_same_solution(bar, backend):
+    """One column, several, sparse ones, and all-zero columns (whose sparse solution cvxopt drops) agree."""
+    vertices, triangles, ids, transforms, deformer = bar
+    A = igl.cotmatrix(vertices, triangles) @ _inverse_mass(vertices, triangles) @ igl.cotmatrix(vertices, triangles)
+    free = np.flatnonzero(ids < 0)
+    A_ff = A.tocsr()[free][:, free]
+    b = np.random.default_rng(2).normal(size=(len(free), 6))
+    b[:, 2] = 0.0
+    b[::3, 4] = 0.0
+    factor = SparseCholesky(A_ff, backend=backend)
+    one_by_one = np.column_stack([factor.solve(column) for column in b.T])
+    np.testing.assert_allclose(A_ff @ one_by_one, b, atol=1e-6 * np.abs(b).max())
+    assert (one_by_one[:, 2] == 0).all()
+    for right_sides in (b, sp.csc_matrix(b), sp.csr_matrix(b)):
+        x = factor.solve(right_sides)
+        assert x.shape == b.shape and x.dtype == np.float64
+        np.testing.assert_allclose(x, one_by_one, rtol=0, atol=1e-12 * np.abs(one_by_one).max())
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
-    import scipy.sparse as sp
-
     vertices, triangles = read_mesh(COURSE / "bar.off")
     energy = mesh_operators(vertices, triangles).energy
     free = np.arange(20, len(vertices))
@@ -144,8 +163,6 @@ def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
     """cvxopt raises ArithmeticError and cholespy ValueError; both become the same ValueError."""
-    import scipy.sparse as sp
-
     with pytest.raises(ValueError, match="not positive definite"):
         SparseCholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), backend=backend)
 

@@ -9,8 +9,9 @@ A move is then one dense ``(n_f, 4H) @ (4H, 3)`` product instead of a sparse sol
 import numpy as np
 import scipy.sparse as sp
 
-#: Right sides solved per call: enough to use CHOLMOD's blocked solve, few enough to bound memory.
-COLUMNS_PER_SOLVE = 32
+#: Right sides solved per call: a multiple of the four CHOLMOD solves at once, few enough that the
+#: sparse solution cvxopt returns (16 bytes an entry) stays small beside the basis.
+COLUMNS_PER_SOLVE = 8
 
 
 def handle_basis(factor, coupling, rest_constrained, handle_of_constrained, n_handles, progress=None):
@@ -29,7 +30,7 @@ def handle_basis(factor, coupling, rest_constrained, handle_of_constrained, n_ha
     phi_t = np.empty((4 * n_handles, coupling.shape[0]))
     for start in range(0, 4 * n_handles, COLUMNS_PER_SOLVE):
         stop = min(start + COLUMNS_PER_SOLVE, 4 * n_handles)
-        phi_t[start:stop] = factor.solve(-(coupling @ lift[:, start:stop]).toarray()).T
+        phi_t[start:stop] = factor.solve(-(coupling @ lift[:, start:stop])).T
         if progress is not None:
             progress(stop / (4 * n_handles))
     return phi_t
