@@ -391,12 +391,11 @@ def ensure_binding(ob):
     settings = ob.detail_deform
     if not settings.is_bound:
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
-    topology = mesh_data.Topology(ob.data)
     binding = _bindings.get(_key(ob))
-    if binding is not None and binding.fingerprint == settings.topology_hash and binding.topology == topology:
+    if binding is not None and binding.fingerprint == settings.topology_hash and binding.topology.same_as(ob.data):
         fingerprint = binding.fingerprint  # the same topology as bound: no checksum to compute
     else:
-        fingerprint = topology.fingerprint()
+        fingerprint = mesh_data.topology_fingerprint(ob.data)
     if fingerprint != settings.topology_hash:
         check_rest_fits(ob)
         raise ValueError(

@@ -56,22 +56,36 @@ class Topology:
     """
 
     def __init__(self, mesh):
-        self.corners = np.empty(len(mesh.loops), dtype=np.int32)
-        corner_vert = mesh.attributes.get(".corner_vert")
-        if corner_vert is not None:
-            corner_vert.data.foreach_get("value", self.corners)
-        else:  # pragma: no cover - Blender versions that do not expose the attribute
-            mesh.loops.foreach_get("vertex_index", self.corners)
+        self.corners = _corner_vertices(mesh, np.empty(len(mesh.loops), dtype=np.int32))
         self.counts = (len(mesh.vertices), len(mesh.polygons))
+        self._scratch = None  # where ``same_as`` reads a mesh's corners, kept between calls
 
     def fingerprint(self):
         """Return a short text that changes when a count or any corner's vertex changes (for the file)."""
         n_vertices, n_faces = self.counts
         return f"{n_vertices}:{n_faces}:{len(self.corners)}:{zlib.crc32(self.corners):08x}"
 
-    def __eq__(self, other):
-        """Exactly the same counts and corners (a comparison is 3 times faster than the checksum)."""
-        return self.counts == other.counts and np.array_equal(self.corners, other.corners)
+    def same_as(self, mesh):
+        """Return True if the mesh has exactly these counts and corners (3 times faster than the checksum).
+
+        The corners are read into a buffer kept for the next call: a fresh one on every update cost
+        as much again as the comparison, in page faults.
+        """
+        if (len(mesh.vertices), len(mesh.polygons)) != self.counts or len(mesh.loops) != len(self.corners):
+            return False
+        if self._scratch is None:
+            self._scratch = np.empty_like(self.corners)
+        return np.array_equal(_corner_vertices(mesh, self._scratch), self.corners)
+
+
+def _corner_vertices(mesh, out):
+    """Read the ``(loops,)`` vertex index of every face corner into the int32 array ``out``; return it."""
+    corner_vert = mesh.attributes.get(".corner_vert")
+    if corner_vert is not None:
+        corner_vert.data.foreach_get("value", out)
+    else:  # pragma: no cover - Blender versions that do not expose the attribute
+        mesh.loops.foreach_get("vertex_index", out)
+    return out
 
 
 def topology_fingerprint(mesh):

@@ -15,13 +15,13 @@ so that a start that pinched (a linear twist) is not fitted. All of it runs on `
 two sparse products, a dozen array passes and one triangular solve per step.
 """
 
-import os
+from functools import partial
 
 import numpy as np
 import scipy.sparse as sp
 
-from .details import VERTICES_PER_THREAD, _threads
 from .normals import VertexNormals
+from .parallel import piece_bounds, run_together
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
 FIRST_POWER_STEPS = 24
@@ -135,8 +135,7 @@ class _ThreadedNormals:
     """``VertexNormals`` of all n vertices, in two halves on the decode's two threads."""
 
     def __init__(self, triangles, n):
-        n_blocks = max(1, min(os.cpu_count() or 1, 2, n // VERTICES_PER_THREAD))
-        bounds = np.linspace(0, n, n_blocks + 1).astype(int)
+        bounds = piece_bounds(n, most=2)
         self._blocks = [
             (slice(a, b), VertexNormals(triangles, np.arange(a, b), n))
             for a, b in zip(bounds[:-1], bounds[1:], strict=True)
@@ -150,11 +149,7 @@ class _ThreadedNormals:
             rows, operator = block
             normals[:, rows] = operator(positions_t)
 
-        first, *others = self._blocks
-        work = [_threads().submit(fill, block) for block in others]
-        fill(first)
-        for job in work:
-            job.result()
+        run_together([partial(fill, block) for block in self._blocks])
         return normals
 
 

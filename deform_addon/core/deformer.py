@@ -260,7 +260,7 @@ class Deformer:
     def _gather(self, work, out=None, dtype=np.float64):
         """Return the ``(n, 3)`` positions of the ``(3, n)`` work columns in the mesh's order (into out)."""
         out = np.empty((len(self._rest), 3), dtype=dtype) if out is None else out
-        for axis in range(3):  # faster than one take of (3, n) and a transposed copy
+        for axis in range(3):  # faster than one take of (3, n) and a transposed copy (and than 2 threads)
             out[:, axis] = work[axis][self._column_of]
         return out
 

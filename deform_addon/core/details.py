@@ -1,30 +1,16 @@
 """The details ``S - B`` of the free vertices: encoded in frames of B, decoded on every move on B'.
 
 The free vertices are split into contiguous blocks, each with its own normal operator, and a move
-decodes the blocks on separate threads: numpy and scipy release the interpreter lock in their array
-loops, so on a 2-core machine two blocks take about 60% of the time of one.
+decodes the blocks on separate threads (``parallel``).
 """
 
-import os
-from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import numpy as np
 
 from . import frames
 from .normals import VertexNormals
-
-#: Below this many free vertices a move decodes in one block (threads would cost more than they save).
-VERTICES_PER_THREAD = 15_000
-
-_pool = []
-
-
-def _threads():
-    """Return the process-wide pool of decode threads, started on first use."""
-    if not _pool:
-        helpers = max(1, (os.cpu_count() or 1) - 1)  # the calling thread decodes a block itself
-        _pool.append(ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="detail_deform"))
-    return _pool[0]
+from .parallel import piece_bounds, run_together
 
 
 class DetailBlock:
@@ -69,8 +55,7 @@ class Details:
     """
 
     def __init__(self, triangles, free, smooth_t, rest_t, edge_i, edge_j, lost_below, column_of):
-        n_blocks = max(1, min(os.cpu_count() or 1, len(free) // VERTICES_PER_THREAD))
-        bounds = np.linspace(0, len(free), n_blocks + 1).astype(int)
+        bounds = piece_bounds(len(free))
         self.blocks = [
             DetailBlock(triangles, free[a:b], slice(a, b), smooth_t, rest_t, edge_i, edge_j, lost_below, column_of)
             for a, b in zip(bounds[:-1], bounds[1:], strict=True)
@@ -78,11 +63,4 @@ class Details:
 
     def decode_into(self, result_work, smooth_work, smooth_free):
         """Write S' of the free vertices into their columns of ``result_work`` (see ``DetailBlock``)."""
-        if len(self.blocks) == 1:
-            self.blocks[0].decode_into(result_work, smooth_work, smooth_free)
-            return
-        first, *others = self.blocks
-        work = [_threads().submit(block.decode_into, result_work, smooth_work, smooth_free) for block in others]
-        first.decode_into(result_work, smooth_work, smooth_free)  # the calling thread takes a block too
-        for job in work:
-            job.result()
+        run_together([partial(block.decode_into, result_work, smooth_work, smooth_free) for block in self.blocks])

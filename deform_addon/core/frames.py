@@ -15,18 +15,23 @@ def longest_projected_neighbour(positions_t, normals, edge_i, edge_j, vertices):
     """Return ``(k,)`` int: for each of ``vertices``, the neighbour whose edge projects longest.
 
     positions_t: ``(3, n)``; normals: ``(3, k)`` unit normals of ``vertices`` (``(k,)`` int);
-    edge_i, edge_j: ``(e,)`` directed one-ring edges, every vertex of ``vertices`` having at least one.
-    Ties go to the lowest neighbour index.
+    edge_i, edge_j: ``(e,)`` directed one-ring edges sorted by i then j (``topology.directed_edges``),
+    every vertex of ``vertices`` having at least one. Ties go to the lowest neighbour index.
     """
     row_of = np.full(positions_t.shape[1], -1, dtype=np.int64)
     row_of[vertices] = np.arange(len(vertices))
     keep = row_of[edge_i] >= 0
     rows, j = row_of[edge_i[keep]], edge_j[keep]
+    if (rows[1:] < rows[:-1]).any():  # vertices not ascending: group the edges by row, j still ascending
+        order = np.argsort(rows, kind="stable")
+        rows, j = rows[order], j[order]
     edge = np.take(positions_t, j, axis=1) - np.take(positions_t, vertices[rows], axis=1)
     projected_sq = dot(edge, edge) - dot(edge, np.take(normals, rows, axis=1)) ** 2
-    order = np.lexsort((j, -projected_sq, rows))
-    first = np.flatnonzero(np.r_[True, rows[order][1:] != rows[order][:-1]])
-    return j[order[first]]
+    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    largest = np.maximum.reduceat(projected_sq, starts)
+    candidates = np.flatnonzero(projected_sq == largest[rows])
+    first = candidates[np.r_[True, rows[candidates][1:] != rows[candidates][:-1]]]
+    return j[first]
 
 
 def tangent_frames(origins, ends, normals, lost_below):

@@ -1,0 +1,47 @@
+"""A pass over the mesh in a few contiguous pieces at once, on the process's worker threads.
+
+numpy and scipy release the interpreter lock in their array loops, so on a 2-core machine two halves
+of a pass take about 60% of the time of the whole.
+"""
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+#: Below this many vertices a pass runs in one piece (threads would cost more than they save).
+VERTICES_PER_THREAD = 15_000
+
+_pool = []
+
+
+def _threads():
+    """Return the process-wide pool of worker threads, started on first use."""
+    if not _pool:
+        helpers = max(1, (os.cpu_count() or 1) - 1)  # the calling thread takes a piece itself
+        _pool.append(ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="detail_deform"))
+    return _pool[0]
+
+
+def piece_bounds(count, most=None):
+    """Return the ``(p + 1,)`` int bounds of p contiguous pieces of ``range(count)``, about equal.
+
+    p is one per core, at most ``most``, and fewer where a piece would have under
+    ``VERTICES_PER_THREAD`` items (at least one piece).
+    """
+    pieces = max(1, min(os.cpu_count() or 1, most or count, count // VERTICES_PER_THREAD))
+    return np.linspace(0, count, pieces + 1).astype(int)
+
+
+def run_together(calls):
+    """Run every call of ``calls`` (callables without arguments): the first here, the rest on workers.
+
+    Returns once all have finished; an exception in any of them is raised here.
+    """
+    first, *others = calls
+    jobs = [_threads().submit(call) for call in others]
+    try:
+        first()
+    finally:
+        for job in jobs:
+            job.result()
