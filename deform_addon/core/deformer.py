@@ -28,7 +28,7 @@ from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .details import Details
 from .smooth_rest import carry_offset, smooth_rest_free, system_matrix
-from .solver import BACKENDS, SparseCholesky
+from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_transforms
 
@@ -156,7 +156,9 @@ class Deformer:
         if len(free):
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
-            factor = _factor_with_fallback(restrict(self._energy, free_c, free_c), warnings)
+            system = lower_triangle(restrict(self._energy, free_c, free_c))  # the full A_ff is freed here
+            factor = _factor_with_fallback(system, warnings, lower=True)
+            del system
             self.timings["factor"] = time.perf_counter() - factor_started
             if progress:
                 progress(0.1)
@@ -403,15 +405,16 @@ def _checked_rotations(rotations):
     return rotations
 
 
-def _factor_with_fallback(matrix, warnings, backend=None):
+def _factor_with_fallback(matrix, warnings, backend=None, lower=False):
     """Return the Cholesky factor of ``matrix``; if rounding makes it indefinite, of a regularised one.
 
     Needle triangles just above the degenerate threshold can make ``A_ff`` numerically indefinite;
     adding 1e-9 of its mean diagonal to the diagonal restores a factor, at a relative change of the
     smooth surface far below what is visible. ``warnings`` gets a sentence when that happens.
+    backend, lower: as for ``SparseCholesky``.
     """
     try:
-        factor = SparseCholesky(matrix, backend)
+        factor = SparseCholesky(matrix, backend, lower=lower)
         factor.shift = 0.0
     except ValueError:
         shift = 1e-9 * float(matrix.diagonal().mean())

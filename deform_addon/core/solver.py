@@ -37,16 +37,18 @@ class SparseCholesky:
     """The factor of a symmetric positive definite ``(n, n)`` sparse matrix; solves many right sides.
 
     matrix: scipy sparse, symmetric (only its lower triangle is read); backend: one of ``BACKENDS``,
-    the first by default.
+    the first by default; lower: matrix is already its lower triangle as sorted CSC float64
+    (``lower_triangle``), which the factor then keeps without a copy (``refactor_with_diagonal``
+    changes it): at a million vertices the copy and the full matrix cost 360 MB at the peak.
     """
 
-    def __init__(self, matrix, backend=None):
+    def __init__(self, matrix, backend=None, *, lower=False):
         if not BACKENDS:
             raise ValueError("No sparse Cholesky solver is installed (cvxopt or cholespy is needed).")
         self.backend = backend or BACKENDS[0]
         if self.backend not in BACKENDS:
             raise ValueError(f"The solver {self.backend!r} is not installed; choose one of {', '.join(BACKENDS)}.")
-        self._lower = _lower_triangle(matrix)
+        self._lower = matrix if lower else lower_triangle(matrix)
         self.size = self._lower.shape[0]
         try:
             if self.backend == "cvxopt":
@@ -66,12 +68,11 @@ class SparseCholesky:
         ``ValueError`` if the sum is not positive definite; the factor is unusable then.
         """
         lower = self._lower
-        on_diagonal = lower.indices == np.repeat(np.arange(self.size), np.diff(lower.indptr))
-        if on_diagonal.sum() != self.size:
+        first = lower.indptr[:-1]  # sorted lower triangle: a column's diagonal entry comes first
+        first_row = lower.indices[np.minimum(first, max(lower.nnz - 1, 0))]
+        if not ((np.diff(lower.indptr) > 0) & (first_row == np.arange(self.size))).all():
             raise ValueError("The matrix lacks diagonal entries, so a diagonal cannot be added to its factor.")
-        lower = lower.copy()
-        lower.data[on_diagonal] += diagonal
-        self._lower = lower
+        lower.data[first] += diagonal
         try:
             if self.backend == "cvxopt" and len(self._triplets.V) == lower.nnz:
                 self._triplets.V = _cvxopt_matrix(lower.data)  # the values in the same (column) order
@@ -122,7 +123,7 @@ def _cvxopt_solve_columns(factor, right_sides, shape):
     return columns.T
 
 
-def _lower_triangle(matrix):
+def lower_triangle(matrix):
     """Return the lower triangle of a square scipy sparse matrix as sorted CSC float64."""
     lower = sp.tril(matrix, format="csc").astype(np.float64)
     lower.sort_indices()
