@@ -1,7 +1,7 @@
 """Detail Deform against Blender's Laplacian Deform modifier: same meshes, same handles, one bpy process.
 
 Run: ``.venv/bin/python -m benchmarks.bench_vs_laplacian [--sizes 10000 40000 hand 160000 640000]
-[--handles 2 8] [--skip-quality] [--quick] [--out out/bench]``.
+[--handles 2 8] [--skip-quality] [--skip-laplacian] [--quick] [--out out/bench]``.
 
 Meshes (``--sizes``): an integer N is a bumpy grid of about N vertices (``benchmarks.meshes``), except
 40000, the course's bumpy plane (40401 vertices; with 2 handles its survey handles and pose, label 0
@@ -82,6 +82,9 @@ def parse_args(argv):
     parser.add_argument("--handles", type=int, nargs="+", default=[2, 8])
     parser.add_argument("--skip-quality", action="store_true", help="no survey renders")
     parser.add_argument("--skip-core", action="store_true", help="no rows of the core alone")
+    parser.add_argument(
+        "--skip-laplacian", action="store_true", help="no Laplacian Deform rows (ours at a million vertices)"
+    )
     parser.add_argument("--quick", action="store_true", help=f"small sizes only ({' '.join(QUICK_SIZES)}), 3 moves")
     parser.add_argument("--moves", type=int, default=None, help="moves per row (default 9, 3 with --quick)")
     parser.add_argument("--laplacian-timeout", type=float, default=900.0, help="cap in s above 300k vertices")
@@ -108,7 +111,9 @@ def run_rows(args):
             results = [measure_ours(case, args.moves)]
             if not args.skip_core:
                 results.append(measure_core(case))
-            if case.n_vertices > LAPLACIAN_INLINE_MAX:
+            if args.skip_laplacian:
+                pass  # ours alone (a million vertices: Laplacian Deform's bind alone would take many minutes)
+            elif case.n_vertices > LAPLACIAN_INLINE_MAX:
                 moves = min(args.moves, 3)
                 results.append(measure_laplacian_in_child(token, n_handles, 1, moves, args.laplacian_timeout))
                 results.append(
