@@ -3,9 +3,9 @@
     make package            (= python -m scripts.package --dist dist)
 
 Steps, each skipped when already done:
-1. ``pip download`` the wheels of scipy, libigl, cvxopt and cholespy (never numpy: Blender ships it) for
-   every platform and for both Pythons Blender uses (3.11: Blender 4.2 to 5.0; 3.13: Blender 5.1 on) into
-   wheels/. What pip chose is remembered in wheels/.resolved.json, so a re-run asks no index.
+1. ``pip download`` the wheels of scipy, libigl, cvxopt, cholespy, numba and llvmlite (never numpy:
+   Blender ships it) for every platform and for both Pythons Blender uses (3.11: Blender 4.2 to 5.0;
+   3.13: Blender 5.1 on; Intel macOS only 3.11: Blender 4.5 is its last release) into wheels/. What pip chose is remembered in wheels/.resolved.json, so a re-run asks no index.
 2. Write that exact list into ``wheels = [...]`` of blender_manifest.toml (between its BEGIN/END marks).
 3. ``blender_ext.py validate`` and ``blender_ext.py build --split-platforms`` (Blender's own tool, from the
    bpy module of this interpreter); Blender puts each platform's wheels and ``platforms`` into its zip.
@@ -33,7 +33,7 @@ MANIFEST = ROOT / "blender_manifest.toml"
 RESOLVED = WHEELS / ".resolved.json"
 
 # What the extension bundles (distribution names as pip and requirements files spell them).
-BUNDLED = ("scipy", "libigl", "cvxopt", "cholespy")
+BUNDLED = ("scipy", "libigl", "cvxopt", "cholespy", "numba", "llvmlite")
 
 # Python of the Blender versions served -> the requirements file whose pins its wheels take.
 PYTHONS = {
@@ -43,6 +43,10 @@ PYTHONS = {
 
 # Blender platform -> pip platform tags, oldest first: pip prefers a tag listed earlier, so each package
 # gets its most widely compatible wheel (macOS tags are expanded by pip down to older releases).
+#: Platforms whose Blender releases run only some of PYTHONS: Blender 4.5 LTS is the last for Intel
+#: Macs, so no Blender there has Python 3.13 (and numba has no Intel macOS wheel for it).
+PLATFORM_PYTHONS = {"macos-x64": ("3.11",)}
+
 PLATFORMS = {
     "linux-x64": ["manylinux_2_17_x86_64", "manylinux2014_x86_64", "manylinux_2_28_x86_64"],
     "windows-x64": ["win_amd64"],
@@ -148,6 +152,8 @@ def resolve_wheels(platforms=None, log=print) -> list[tuple[str, str, str]]:
         pins = read_pins(ROOT / req_file)
         reqs = [f"{name}=={pins[name]}" for name in BUNDLED]
         for platform in platforms:
+            if python not in PLATFORM_PYTHONS.get(platform, PYTHONS):
+                continue
             key = f"cp{python.replace('.', '')} {platform} {' '.join(reqs)} {' '.join(PLATFORMS[platform])}"
             files = resolved.get(key)
             if not files or not all((WHEELS / f).is_file() for f in files):

@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import json, os, sys
+import importlib, json, os, sys
 
 stage, zip_path, expected = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 user = os.environ["BLENDER_USER_RESOURCES"]
@@ -41,7 +41,7 @@ if stage == "install":
     assert result == {"FINISHED"}, result
     assert ADDON in bpy.context.preferences.addons, "the extension is not enabled after the install"
     assert os.path.isdir(site), site
-    for folder in ("scipy", "igl", "cvxopt", "cholespy"):
+    for folder in ("scipy", "igl", "cvxopt", "cholespy", "numba", "llvmlite"):
         assert os.path.isdir(os.path.join(site, folder)), "no " + folder + " in " + site
     operators_registered()
     print("install stage passed")
@@ -53,11 +53,14 @@ if stage == "install":
 assert sys.path.index(site) < min(i for i, p in enumerate(sys.path) if p.endswith("site-packages") and p != site)
 addon_utils.enable(ADDON, default_set=True, handle_error=lambda ex: (_ for _ in ()).throw(ex))
 operators_registered()
-import cholespy, cvxopt, igl, scipy  # noqa: E401,E402
-for module in (scipy, igl, cvxopt, cholespy):
+import cholespy, cvxopt, igl, llvmlite, numba, scipy  # noqa: E401,E402
+for module in (scipy, igl, cvxopt, cholespy, numba, llvmlite):
     where = os.path.realpath(module.__file__)
     assert where.startswith(os.path.realpath(site) + os.sep), module.__name__ + " came from " + where
 assert scipy.__version__ == expected["scipy"], (scipy.__version__, expected)
+assert numba.__version__ == expected["numba"], (numba.__version__, expected)
+kernels = importlib.import_module(ADDON + ".deform_addon.core.kernels")
+assert kernels.decoder() is not None, "the bundled numba does not compile the detail decode"
 
 # One bind and one update on a grid: "fixed" has no Empty, "handle" follows its Empty up by 1.
 bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=2.0)

@@ -1,14 +1,15 @@
 """The details ``S - B`` of the free vertices: encoded in frames of B, decoded on every move on B'.
 
 The free vertices are split into contiguous blocks, each with its own normal operator, and a move
-decodes the blocks on separate threads (``parallel``).
+decodes the blocks on separate threads (``parallel``): by the compiled loop of ``kernels`` where
+numba is installed, else by the numpy code here (the same result, to the last bit).
 """
 
 from functools import partial
 
 import numpy as np
 
-from . import frames
+from . import frames, kernels
 from .normals import VertexNormals
 from .parallel import piece_bounds, run_together
 
@@ -34,17 +35,32 @@ class DetailBlock:
         self.coefficients = frames.encode(rest_t[:, vertices] - origins, x, y, n)
         self.neighbours = column_of[neighbours]
         self.normals = normals_b.relabelled(column_of)
+        self._kernel_inputs = None  # built on the first compiled decode
 
     def decode_into(self, result_work, smooth_work, smooth_free):
         """Write B' plus the details of the block into its columns ``rows`` of ``result_work``.
 
         smooth_work: B' in the columns of a move, ``(3, n)``; smooth_free: its free columns, ``(3, n_f)``.
         """
+        decode = kernels.decoder()
+        if decode is not None:
+            decode(smooth_work, *self._inputs_of_kernel(), result_work[:, self.rows])
+            return
         origins = smooth_free[:, self.rows]
         n = self.normals(smooth_work)
         x, y = frames.tangent_frames(origins, np.take(smooth_work, self.neighbours, axis=1), n, self.lost_below)
         positions = frames.decode(self.coefficients, x, y, n)
         np.add(positions, origins, out=result_work[:, self.rows])
+
+    def _inputs_of_kernel(self):
+        """Return the arguments of ``kernels.decoder()`` after the positions, up to the output."""
+        if self._kernel_inputs is None:
+            faces = self.normals.face_incidence()
+            own_columns = np.arange(self.rows.start, self.rows.stop)  # the free columns come first, in order
+            face_normals = np.empty((len(faces[0]), 3))  # the kernel's scratch
+            frame = (own_columns, self.neighbours, self.coefficients, self.lost_below)
+            self._kernel_inputs = (*faces, *frame, face_normals)
+        return self._kernel_inputs
 
 
 class Details:

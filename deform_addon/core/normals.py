@@ -40,6 +40,13 @@ class VertexNormals:
         other._corners = [np.ascontiguousarray(column_of[corner]) for corner in self._corners]
         return other
 
+    def face_incidence(self):
+        """Return what the normals are made of, for ``kernels``: the ``(m,)`` columns of the three
+        corners of the m faces used, then the CSR arrays (start ``(k + 1,)``, faces, weights) of the
+        faces summed into each of the k normals."""
+        incidence = self._incidence_t
+        return (*self._corners, incidence.indptr, incidence.indices, incidence.data)
+
     def __call__(self, positions_t):
         """Return the ``(3, k)`` unit normals for positions stored by axis, ``(3, n)``."""
         a, b, c = (np.take(positions_t, corner, axis=1) for corner in self._corners)

@@ -1,0 +1,93 @@
+"""The detail decode of a move as one compiled loop (numba), where numba is installed.
+
+numpy's decode (``details.DetailBlock``) makes about fifty passes over arrays of the block: gathers of
+the face corners, cross products, the normal sums, the tangent frames, the decode. This kernel does
+the same operations in the same order, so its result is the same to the last bit, in one pass over
+the faces and one over the vertices: 3 to 4 times faster at 160k vertices. It releases the interpreter
+lock, so the blocks still decode on the worker threads side by side.
+
+numba is imported on first use (it takes 0.2 to 0.3 s), and the compiled code is cached on disk next
+to this file (the first call on a machine compiles it, about 1 s). Without numba, or with the
+environment variable ``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` returns None and the numpy code runs.
+"""
+
+import os
+
+import numpy as np
+
+_compiled = []  # [the kernel] once built, [None] where numba is missing
+
+
+def decoder():
+    """Return the compiled ``decode_block`` kernel, or None where numba cannot be used."""
+    if not _compiled:
+        _compiled.append(None if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
+    return _compiled[0]
+
+
+def _build():
+    """Compile (or load from the cache) the kernel; None if numba does not import."""
+    try:
+        import numba
+    except ImportError:  # not installed, or built for another numpy
+        return None
+    return numba.njit(nogil=True, cache=True)(_decode_block)
+
+
+def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, origin, end,
+                  coefficients, lost_below, face_normals, out):  # fmt: skip
+    """Write B' plus the details of k vertices into ``out``, ``(3, k)``.
+
+    positions_t: B' in the columns of a move, ``(3, n)`` float64; corner_a, corner_b, corner_c:
+    ``(m,)`` the columns of the corners of the m faces around the vertices; face_start ``(k + 1,)``,
+    faces, face_weights: the faces summed into the normal of vertex r are
+    ``faces[face_start[r]:face_start[r + 1]]`` (the CSR arrays of ``VertexNormals``, summed in their
+    order as scipy does); origin, end: ``(k,)`` the columns of each vertex and of its frame's
+    neighbour; coefficients: ``(3, k)`` the details along x, y, n; lost_below: as in
+    ``frames.tangent_frames``; face_normals: ``(m, 3)`` scratch.
+    """
+    p = positions_t
+    for f in range(corner_a.shape[0]):
+        a, b, c = corner_a[f], corner_b[f], corner_c[f]
+        ux, uy, uz = p[0, b] - p[0, a], p[1, b] - p[1, a], p[2, b] - p[2, a]
+        vx, vy, vz = p[0, c] - p[0, a], p[1, c] - p[1, a], p[2, c] - p[2, a]
+        face_normals[f, 0] = uy * vz - uz * vy
+        face_normals[f, 1] = uz * vx - ux * vz
+        face_normals[f, 2] = ux * vy - uy * vx
+    for r in range(origin.shape[0]):
+        nx = ny = nz = 0.0
+        for s in range(face_start[r], face_start[r + 1]):
+            nx += face_weights[s] * face_normals[faces[s], 0]
+            ny += face_weights[s] * face_normals[faces[s], 1]
+            nz += face_weights[s] * face_normals[faces[s], 2]
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if length > 1e-300:  # as normals.normalized, with its fallback (0, 0, 1)
+            nx, ny, nz = nx / length, ny / length, nz / length
+        else:
+            nx, ny, nz = 0.0, 0.0, 1.0
+        o, e = origin[r], end[r]
+        ox, oy, oz = p[0, o], p[1, o], p[2, o]
+        tx, ty, tz = p[0, e] - ox, p[1, e] - oy, p[2, e] - oz
+        along = tx * nx + ty * ny + tz * nz
+        tx, ty, tz = tx - along * nx, ty - along * ny, tz - along * nz
+        tangent_sq = tx * tx + ty * ty + tz * tz
+        if not tangent_sq > lost_below:  # as frames.perpendicular: n x the axis n is least along
+            if abs(nx) <= abs(ny) and abs(nx) <= abs(nz):
+                tx, ty, tz = 0.0, nz, -ny
+            elif abs(ny) <= abs(nz):
+                tx, ty, tz = -nz, 0.0, nx
+            else:
+                tx, ty, tz = ny, -nx, 0.0
+            length = np.sqrt(tx * tx + ty * ty + tz * tz)
+            if length > 1e-300:
+                tx, ty, tz = tx / length, ty / length, tz / length
+            else:
+                tx, ty, tz = 1.0, 0.0, 0.0
+            tangent_sq = 1.0
+        length = np.sqrt(tangent_sq)
+        tx, ty, tz = tx / length, ty / length, tz / length
+        yx, yy, yz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        c0, c1, c2 = coefficients[0, r], coefficients[1, r], coefficients[2, r]
+        out[0, r] = (c0 * tx + c1 * yx + c2 * nx) + ox
+        out[1, r] = (c0 * ty + c1 * yy + c2 * ny) + oy
+        out[2, r] = (c0 * tz + c1 * yz + c2 * nz) + oz

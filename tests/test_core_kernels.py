@@ -1,0 +1,77 @@
+"""The compiled detail decode (``core.kernels``) gives what the numpy decode gives, in every branch."""
+
+import numpy as np
+import pytest
+from helpers_data import SURVEY_SCENARIOS
+from test_core_deformer import survey
+
+from deform_addon.core import Deformer, frames, kernels
+from deform_addon.core.normals import VertexNormals
+from deform_addon.core.smooth_rest import default_detail_size
+
+pytestmark = pytest.mark.skipif(kernels.decoder() is None, reason="numba is not installed")
+
+
+@pytest.fixture
+def numpy_decode(monkeypatch):
+    """Make the decode run numpy's code while the test uses it."""
+    monkeypatch.setattr(kernels, "_compiled", [None])
+
+
+def test_numba_is_installed_where_make_installs_it():
+    """Every requirements file pins numba, so the suite runs the compiled path (and this file) for real."""
+    assert kernels.decoder() is not None
+
+
+@pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))
+@pytest.mark.parametrize("detail", ["course", "auto"])
+def test_the_compiled_move_equals_the_numpy_move(name, detail, monkeypatch):
+    vertices, triangles, ids, transforms = survey(name)
+    size = default_detail_size(vertices, triangles) if detail == "auto" else 0.0
+    deformer = Deformer(vertices, triangles, ids, detail_size=size)
+    compiled = deformer.deform(transforms)
+    monkeypatch.setattr(kernels, "_compiled", [None])
+    with_numpy = deformer.deform(transforms)
+    scale = np.ptp(vertices, axis=0).max()
+    np.testing.assert_allclose(compiled, with_numpy, rtol=0, atol=1e-12 * scale)
+
+
+def _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below):
+    """numpy's decode of the frames at ``vertices`` towards ``ends`` (as ``details.DetailBlock``)."""
+    n = VertexNormals(triangles, vertices, positions_t.shape[1])(positions_t)
+    origins = positions_t[:, vertices]
+    x, y = frames.tangent_frames(origins, positions_t[:, ends], n, lost_below)
+    return frames.decode(coefficients, x, y, n) + origins
+
+
+def test_the_kernel_takes_numpys_fallbacks_for_lost_normals_and_tangents():
+    """A vertex whose faces have no area gets the normal (0, 0, 1); a neighbour straight along the
+    normal gives no tangent, and both codes then take the same fixed perpendicular."""
+    positions_t = np.zeros((3, 8))
+    positions_t[:, 1:4] = [[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.5]]  # a tent around vertex 0
+    positions_t[:, 4:7] = 2.0  # a face with three coincident corners: no area, no normal
+    triangles = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [4, 5, 6]])
+    vertices = np.array([0, 1, 4])
+    normal_0 = VertexNormals(triangles, vertices, 8)(positions_t)[:, 0]
+    positions_t[:, 7] = 2.0 * normal_0  # vertex 7 lies straight along vertex 0's normal
+    ends = np.array([7, 2, 5])
+    coefficients = np.random.default_rng(3).normal(size=(3, len(vertices)))
+    lost_below = 1e-12
+    operator = VertexNormals(triangles, vertices, 8)
+    normals = operator(positions_t)
+    np.testing.assert_array_equal(normals[:, 2], [0.0, 0.0, 1.0])  # the no-area face: the fallback normal
+    edges = positions_t[:, ends] - positions_t[:, vertices]
+    projected = edges - (edges * normals).sum(axis=0) * normals
+    assert ((projected**2).sum(axis=0)[[0, 2]] <= lost_below).all()  # both fallbacks are taken
+
+    expected = _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below)
+    faces = operator.face_incidence()
+    out = np.empty((3, len(vertices)))
+    kernels.decoder()(positions_t, *faces, vertices, ends, coefficients, lost_below, np.empty((len(faces[0]), 3)), out)
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-14)
+
+
+def test_without_numba_the_numpy_code_runs(numpy_decode, monkeypatch):
+    monkeypatch.setattr(kernels, "_compiled", [])
+    monkeypatch.setenv("DETAIL_DEFORM_NO_NUMBA", "1")
+    assert kernels.decoder() is None
