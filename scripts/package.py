@@ -5,7 +5,8 @@
 Steps, each skipped when already done:
 1. ``pip download`` the wheels of scipy, libigl, cvxopt, cholespy, numba and llvmlite (never numpy:
    Blender ships it) for every platform and for both Pythons Blender uses (3.11: Blender 4.2 to 5.0;
-   3.13: Blender 5.1 on; Intel macOS only 3.11: Blender 4.5 is its last release) into wheels/. What pip chose is remembered in wheels/.resolved.json, so a re-run asks no index.
+   3.13: Blender 5.1 on; Intel macOS only 3.11: Blender 4.5 is its last release) into wheels/. What
+   pip chose is remembered in wheels/.resolved.json, so a re-run asks no index.
 2. Write that exact list into ``wheels = [...]`` of blender_manifest.toml (between its BEGIN/END marks).
 3. ``blender_ext.py validate`` and ``blender_ext.py build --split-platforms`` (Blender's own tool, from the
    bpy module of this interpreter); Blender puts each platform's wheels and ``platforms`` into its zip.
