@@ -23,6 +23,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
 from .arap import RigidRefinement, blended_rotations
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
@@ -91,6 +92,7 @@ class Deformer:
         self._prepare_mesh()
         self.timings["matrices"] = time.perf_counter() - started
         self.rebind(handle_ids, progress=progress, n_handles=n_handles)
+        kernels.warm_up_in_background()  # after the bind: beside it, it slowed the bind by more than it saves
 
     # ----------------------------------------------------------------- binding
     def _prepare_mesh(self):

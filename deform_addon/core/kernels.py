@@ -12,17 +12,44 @@ environment variable ``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` returns None 
 """
 
 import os
+import threading
+import zlib
 
 import numpy as np
 
 _compiled = []  # [the kernel] once built, [None] where numba is missing
+_building = threading.Lock()
 
 
 def decoder():
     """Return the compiled ``decode_block`` kernel, or None where numba cannot be used."""
-    if not _compiled:
-        _compiled.append(None if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
+    with _building:
+        if not _compiled:
+            _compiled.append(None if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
     return _compiled[0]
+
+
+def warm_up_in_background():
+    """Import numba and load the kernel on a daemon thread, so that the first move need not wait for it.
+
+    A bind calls this when it is done: it takes 0.25 s (about 1.5 s where the kernel is compiled for the
+    first time), which an artist spends looking at the bound mesh instead of on the first move.
+    """
+    if not _compiled:
+        threading.Thread(target=_warm_up, name="detail_deform_warm_up", daemon=True).start()
+
+
+def _warm_up():
+    """Run the kernel once on one triangle, in the variant a move calls (its output a strided view)."""
+    decode = decoder()
+    if decode is None:
+        return
+    positions = np.zeros((3, 3))
+    positions[0, 1] = positions[1, 2] = 1.0
+    corners = (np.array([0]), np.array([1]), np.array([2]))
+    incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(1))
+    frame = (np.array([0]), np.array([1]), np.zeros((3, 1)), 0.0)
+    decode(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.empty((3, 2))[:, :1])
 
 
 def _build():
@@ -31,6 +58,10 @@ def _build():
         import numba
     except ImportError:  # not installed, or built for another numpy
         return None
+    # numba names a cache entry after the file and the function, but loading one imports the module
+    # that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.… in Blender
+    # and as deform_addon.… from the command line, so each import name gets entries of its own.
+    _decode_block.__qualname__ = f"_decode_block_{zlib.crc32(__name__.encode()):08x}"
     return numba.njit(nogil=True, cache=True)(_decode_block)
 
 
