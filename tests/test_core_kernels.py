@@ -48,16 +48,15 @@ def test_the_kernel_takes_numpys_fallbacks_for_lost_normals_and_tangents():
     """A vertex whose faces have no area gets the normal (0, 0, 1); a neighbour straight along the
     normal gives no tangent, and both codes then take the same fixed perpendicular."""
     positions_t = np.zeros((3, 8))
-    positions_t[:, 1:4] = [[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.5]]  # a tent around vertex 0
-    positions_t[:, 4:7] = 2.0  # a face with three coincident corners: no area, no normal
-    triangles = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [4, 5, 6]])
-    vertices = np.array([0, 1, 4])
-    normal_0 = VertexNormals(triangles, vertices, 8)(positions_t)[:, 0]
-    positions_t[:, 7] = 2.0 * normal_0  # vertex 7 lies straight along vertex 0's normal
-    ends = np.array([7, 2, 5])
+    positions_t[:, [1, 3, 4]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.5]]  # a tent around vertex 0
+    positions_t[:, [2, 5, 6]] = 2.0  # a face with three coincident corners: no area, no normal
+    triangles = np.array([[0, 1, 3], [0, 3, 4], [0, 4, 1], [2, 5, 6]])
+    vertices = np.array([0, 1, 2])  # the kernel's vertices are the first columns
+    operator = VertexNormals(triangles, vertices, 8)
+    positions_t[:, 7] = 2.0 * operator(positions_t)[:, 0]  # vertex 7 lies straight along vertex 0's normal
+    ends = np.array([7, 3, 5])
     coefficients = np.random.default_rng(3).normal(size=(3, len(vertices)))
     lost_below = 1e-12
-    operator = VertexNormals(triangles, vertices, 8)
     normals = operator(positions_t)
     np.testing.assert_array_equal(normals[:, 2], [0.0, 0.0, 1.0])  # the no-area face: the fallback normal
     edges = positions_t[:, ends] - positions_t[:, vertices]
@@ -65,10 +64,12 @@ def test_the_kernel_takes_numpys_fallbacks_for_lost_normals_and_tangents():
     assert ((projected**2).sum(axis=0)[[0, 2]] <= lost_below).all()  # both fallbacks are taken
 
     expected = _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below)
-    faces = operator.face_incidence()
-    out = np.empty((3, len(vertices)))
-    kernels.decoder()(positions_t, *faces, vertices, ends, coefficients, lost_below, np.empty((len(faces[0]), 3)), out)
-    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-14)
+    *corners, face_start, faces, weights = operator.face_incidence()
+    out = np.full((8, 3), np.nan)
+    kernel_inputs = (*corners, face_start, faces, weights, 0, ends, coefficients, lost_below)
+    kernels.decoder()(positions_t, *kernel_inputs, np.empty((len(corners[0]), 3)), vertices, out)
+    np.testing.assert_allclose(out[vertices], expected.T, rtol=0, atol=1e-14)
+    assert np.isnan(out[3:]).all()  # only the vertices' rows are written
 
 
 def test_without_numba_the_numpy_code_runs(numpy_decode, monkeypatch):

@@ -208,19 +208,21 @@ class Deformer:
     def _lay_out_moves(self, free, handle_vertices, constrained):
         """Order the columns of a move's work arrays: the free vertices, the handles', then the rest.
 
-        A move then writes the basis product and the details into contiguous columns instead of
-        scattering them, and gathers the result into the mesh's order once, at the end.
+        A move then writes the basis product into contiguous columns instead of scattering it; the
+        detail decode reads B' there and writes the result straight into the mesh's rows (a rigid move
+        refines in the columns of ``_result_work`` and gathers them into the rows at the end).
         """
         n = len(self._rest)
         others = np.ones(n, dtype=bool)
         others[free] = others[handle_vertices] = False
-        order = np.concatenate([free, handle_vertices, np.flatnonzero(others)])
+        self._kept_at_rest = np.flatnonzero(others)
+        order = np.concatenate([free, handle_vertices, self._kept_at_rest])
         self._column_of = np.empty(n, dtype=np.intp)
         self._column_of[order] = np.arange(n)
         self._handle_columns = slice(len(free), len(free) + len(handle_vertices))
         self._constrained_columns = self._column_of[constrained]
         self._smooth_work = np.ascontiguousarray(self._rest_t[:, order])  # B' by column, (3, n)
-        self._result_work = self._smooth_work.copy()  # S' by column; the other vertices stay at rest
+        self._result_work = self._smooth_work.copy()  # S' by column (rigid); the others stay at rest
 
     def _encode_details(self, phi_t):
         """Compute B and store the details ``S - B`` of the free vertices in frames of B.
@@ -343,13 +345,17 @@ class Deformer:
         with self._lock:
             smooth_work, result_work = self._smooth_work, self._result_work
             smooth_free = self._smooth_into(T, smooth_work)
-            result_work[:, self._handle_columns] = smooth_work[:, self._handle_columns]
             if rotations == "rigid" and len(self._free):
+                result_work[:, self._handle_columns] = smooth_work[:, self._handle_columns]
                 result_work[:, : len(self._free)] = smooth_free  # the start (what 0 steps give)
                 self._refine_rigidly(result_work, "rest", T)
-            else:
-                self._details.decode_into(result_work, smooth_work, smooth_free)
-            return self._gather(result_work, out)
+                return self._gather(result_work, out)
+            out = np.empty((len(self._rest), 3)) if out is None else out
+            self._details.decode_into(out, smooth_work)  # straight into the rows (1M vertices: 9.6 ms less)
+            out[self._handle_vertices] = smooth_work[:, self._handle_columns].T
+            if len(self._kept_at_rest):
+                out[self._kept_at_rest] = self._rest[self._kept_at_rest]
+            return out
 
     def stage(self, name, transforms=None, *, rotations=None):
         """Return the ``(n, 3)`` surface of one stage of ``STAGES``; the deformed ones need transforms.

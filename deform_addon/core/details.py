@@ -17,7 +17,8 @@ from .parallel import piece_bounds, run_together
 class DetailBlock:
     """The details of one block of free vertices: their neighbours, coefficients and normal operator.
 
-    vertices: ``(k,)`` int, the block's vertices; rows: the slice of them among all free vertices;
+    vertices: ``(k,)`` int, the block's vertices (rows of the mesh); rows: the slice of them among all
+    free vertices;
     smooth_t: B by axis, ``(3, n)`` float64; rest_t: S by axis, ``(3, n)``; edge_i, edge_j: the mesh's
     directed edges; lost_below: see ``frames.tangent_frames``; column_of: ``(n,)`` int, the column of
     each vertex in the ``(3, n)`` work arrays of a move, whose free columns are the free vertices in
@@ -26,7 +27,7 @@ class DetailBlock:
 
     def __init__(self, triangles, vertices, rows, smooth_t, rest_t, edge_i, edge_j, lost_below, column_of):
         n_vertices = smooth_t.shape[1]
-        self.rows, self.lost_below = rows, lost_below
+        self.rows, self.lost_below, self.vertices = rows, lost_below, vertices
         normals_b = VertexNormals(triangles, vertices, n_vertices)
         n = normals_b(smooth_t)
         neighbours = frames.longest_projected_neighbour(smooth_t, n, edge_i, edge_j, vertices)
@@ -37,29 +38,38 @@ class DetailBlock:
         self.normals = normals_b.relabelled(column_of)
         self._kernel_inputs = None  # built on the first compiled decode
 
-    def decode_into(self, result_work, smooth_work, smooth_free):
-        """Write B' plus the details of the block into its columns ``rows`` of ``result_work``.
+    def decode_into(self, out, smooth_work):
+        """Write B' plus the details of the block into its vertices' rows of ``out``, ``(n, 3)``.
 
-        smooth_work: B' in the columns of a move, ``(3, n)``; smooth_free: its free columns, ``(3, n_f)``.
+        smooth_work: B' in the columns of a move, ``(3, n)`` float64; out: any float type (the result
+        is rounded to it as it is written).
         """
         decode = kernels.decoder()
         if decode is not None:
-            decode(smooth_work, *self._inputs_of_kernel(), result_work[:, self.rows])
+            decode(smooth_work, *self._inputs_of_kernel(), out)
             return
-        origins = smooth_free[:, self.rows]
+        origins = smooth_work[:, self.rows]  # the free columns come first, in order
         n = self.normals(smooth_work)
         x, y = frames.tangent_frames(origins, np.take(smooth_work, self.neighbours, axis=1), n, self.lost_below)
         positions = frames.decode(self.coefficients, x, y, n)
-        np.add(positions, origins, out=result_work[:, self.rows])
+        positions += origins
+        out[self.vertices] = positions.T
 
     def _inputs_of_kernel(self):
-        """Return the arguments of ``kernels.decoder()`` after the positions, up to the output."""
+        """Return the arguments of ``kernels.decoder()`` after the positions, up to the output.
+
+        Indices go as int32 (the kernel is bound by memory traffic: 45 MB a move at 160k vertices).
+        """
         if self._kernel_inputs is None:
-            faces = self.normals.face_incidence()
-            own_columns = np.arange(self.rows.start, self.rows.stop)  # the free columns come first, in order
-            face_normals = np.empty((len(faces[0]), 3))  # the kernel's scratch
-            frame = (own_columns, self.neighbours, self.coefficients, self.lost_below)
-            self._kernel_inputs = (*faces, *frame, face_normals)
+            *corners, face_start, faces, face_weights = self.normals.face_incidence()
+            index = np.int32 if self.normals.n_vertices < 2**31 else np.int64
+            corners = [corner.astype(index) for corner in corners]
+            if (face_weights == 1.0).all():  # no face repeats a corner: nothing to weigh
+                face_weights = face_weights[:0]
+            frame = (self.rows.start, self.neighbours.astype(index), self.coefficients, self.lost_below)
+            face_normals = np.empty((len(corners[0]), 3))  # scratch
+            rows = self.vertices.astype(index)
+            self._kernel_inputs = (*corners, face_start, faces, face_weights, *frame, face_normals, rows)
         return self._kernel_inputs
 
 
@@ -77,6 +87,6 @@ class Details:
             for a, b in zip(bounds[:-1], bounds[1:], strict=True)
         ]
 
-    def decode_into(self, result_work, smooth_work, smooth_free):
-        """Write S' of the free vertices into their columns of ``result_work`` (see ``DetailBlock``)."""
-        run_together([partial(block.decode_into, result_work, smooth_work, smooth_free) for block in self.blocks])
+    def decode_into(self, out, smooth_work):
+        """Write S' of the free vertices into their rows of ``out``, ``(n, 3)`` (see ``DetailBlock``)."""
+        run_together([partial(block.decode_into, out, smooth_work) for block in self.blocks])

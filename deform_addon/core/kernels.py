@@ -40,16 +40,18 @@ def warm_up_in_background():
 
 
 def _warm_up():
-    """Run the kernel once on one triangle, in the variant a move calls (its output a strided view)."""
+    """Run the kernel once on one triangle for each output a move writes: Blender's float32, float64."""
     decode = decoder()
     if decode is None:
         return
     positions = np.zeros((3, 3))
     positions[0, 1] = positions[1, 2] = 1.0
-    corners = (np.array([0]), np.array([1]), np.array([2]))
-    incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(1))
-    frame = (np.array([0]), np.array([1]), np.zeros((3, 1)), 0.0)
-    decode(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.empty((3, 2))[:, :1])
+    corners = [np.array([k], dtype=np.int32) for k in range(3)]
+    incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(0))
+    frame = (0, np.array([1], dtype=np.int32), np.zeros((3, 1)), 0.0)
+    for dtype in (np.float32, np.float64):
+        decode(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.array([0], dtype=np.int32),
+               np.empty((3, 3), dtype=dtype))  # fmt: skip
 
 
 def _build():
@@ -65,17 +67,18 @@ def _build():
     return numba.njit(nogil=True, cache=True)(_decode_block)
 
 
-def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, origin, end,
-                  coefficients, lost_below, face_normals, out):  # fmt: skip
-    """Write B' plus the details of k vertices into ``out``, ``(3, k)``.
+def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,
+                  coefficients, lost_below, face_normals, rows, out):  # fmt: skip
+    """Write B' plus the details of k vertices into their rows of ``out``, ``(n, 3)`` (any float type).
 
-    positions_t: B' in the columns of a move, ``(3, n)`` float64; corner_a, corner_b, corner_c:
-    ``(m,)`` the columns of the corners of the m faces around the vertices; face_start ``(k + 1,)``,
-    faces, face_weights: the faces summed into the normal of vertex r are
-    ``faces[face_start[r]:face_start[r + 1]]`` (the CSR arrays of ``VertexNormals``, summed in their
-    order as scipy does); origin, end: ``(k,)`` the columns of each vertex and of its frame's
-    neighbour; coefficients: ``(3, k)`` the details along x, y, n; lost_below: as in
-    ``frames.tangent_frames``; face_normals: ``(m, 3)`` scratch.
+    positions_t: B' in the columns of a move, ``(3, n)`` float64, whose columns ``first_column`` to
+    ``first_column + k`` are the k vertices; corner_a, corner_b, corner_c: ``(m,)`` the columns of
+    the corners of the m faces around them; face_start ``(k + 1,)``, faces, face_weights: the faces
+    summed into the normal of vertex r are ``faces[face_start[r]:face_start[r + 1]]`` (the CSR arrays
+    of ``VertexNormals``, summed in their order as scipy does), each times its weight (all 1 when
+    face_weights is empty); end: ``(k,)`` the column of each vertex's frame neighbour; coefficients:
+    ``(3, k)`` the details along x, y, n; lost_below: as in ``frames.tangent_frames``; face_normals:
+    ``(m, 3)`` scratch; rows: ``(k,)`` the vertices' rows of ``out``.
     """
     p = positions_t
     for f in range(corner_a.shape[0]):
@@ -85,18 +88,20 @@ def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, 
         face_normals[f, 0] = uy * vz - uz * vy
         face_normals[f, 1] = uz * vx - ux * vz
         face_normals[f, 2] = ux * vy - uy * vx
-    for r in range(origin.shape[0]):
+    weighted = face_weights.shape[0] > 0
+    for r in range(rows.shape[0]):
         nx = ny = nz = 0.0
         for s in range(face_start[r], face_start[r + 1]):
-            nx += face_weights[s] * face_normals[faces[s], 0]
-            ny += face_weights[s] * face_normals[faces[s], 1]
-            nz += face_weights[s] * face_normals[faces[s], 2]
+            w = face_weights[s] if weighted else 1.0
+            nx += w * face_normals[faces[s], 0]
+            ny += w * face_normals[faces[s], 1]
+            nz += w * face_normals[faces[s], 2]
         length = np.sqrt(nx * nx + ny * ny + nz * nz)
         if length > 1e-300:  # as normals.normalized, with its fallback (0, 0, 1)
             nx, ny, nz = nx / length, ny / length, nz / length
         else:
             nx, ny, nz = 0.0, 0.0, 1.0
-        o, e = origin[r], end[r]
+        o, e = first_column + r, end[r]
         ox, oy, oz = p[0, o], p[1, o], p[2, o]
         tx, ty, tz = p[0, e] - ox, p[1, e] - oy, p[2, e] - oz
         along = tx * nx + ty * ny + tz * nz
@@ -119,6 +124,7 @@ def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, 
         tx, ty, tz = tx / length, ty / length, tz / length
         yx, yy, yz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
         c0, c1, c2 = coefficients[0, r], coefficients[1, r], coefficients[2, r]
-        out[0, r] = (c0 * tx + c1 * yx + c2 * nx) + ox
-        out[1, r] = (c0 * ty + c1 * yy + c2 * ny) + oy
-        out[2, r] = (c0 * tz + c1 * yz + c2 * nz) + oz
+        row = rows[r]
+        out[row, 0] = (c0 * tx + c1 * yx + c2 * nx) + ox
+        out[row, 1] = (c0 * ty + c1 * yy + c2 * ny) + oy
+        out[row, 2] = (c0 * tz + c1 * yz + c2 * nz) + oz

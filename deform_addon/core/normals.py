@@ -21,6 +21,7 @@ class VertexNormals:
     """
 
     def __init__(self, triangles, vertices, n_vertices):
+        self.n_vertices = n_vertices
         row_of = np.full(n_vertices, -1, dtype=np.int64)
         row_of[vertices] = np.arange(len(vertices))
         touching = (row_of[triangles] >= 0).any(axis=1)
