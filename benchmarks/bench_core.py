@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from deform_addon.core import Deformer
+from deform_addon.core import Deformer, kernels
 from deform_addon.core.basis import stacked_transforms
 from deform_addon.core.smooth_rest import default_detail_size
 from deform_addon.core.solver import BACKENDS
@@ -63,7 +63,9 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=30, help="moves per row (default %(default)s)")
     args = parser.parse_args(argv)
     machine = f"{platform.machine()}, {os.cpu_count()} cores"
-    print(f"# core benchmark, {machine}, solver {BACKENDS[0]}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
+    kernels.warm_up()  # load or compile numba's kernel before any move is timed
+    decode = "compiled (numba)" if kernels.decoder() is not None else "numpy"
+    print(f"# core benchmark, {machine}, solver {BACKENDS[0]}, decode {decode}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
     columns = ["vertices", "handles", "detail", "rotations", "bind s", "factor s", "basis s", "detail s"]
     columns += ["move ms", "product ms", "ratio", "Phi MB", "peak MB"]
     print(" ".join(f"{name:>10}" for name in columns), flush=True)

@@ -10,6 +10,7 @@ reset through /proc/self/clear_refs) over its resident size at the start.
 """
 
 import gc
+import importlib
 import json
 import subprocess
 import sys
@@ -336,5 +337,10 @@ def laplacian_child(token, n_handles, iterations, moves):
 
 
 def enable_extension():
-    """Load the extension from this repository (a scratch repository folder holding a link to it)."""
-    blender_session.enable_extension(REPO_MODULE)
+    """Load the extension from this repository (a scratch repository folder holding a link to it), and
+    load its compiled kernel, so that no timed move waits for numba (its compile time is not a move's)."""
+    name = blender_session.enable_extension(REPO_MODULE)
+    importlib.import_module(f"{name}.deform_addon.core.kernels").warm_up()
+    from deform_addon.core import kernels  # the core rows import the core under its own name
+
+    kernels.warm_up()

@@ -36,11 +36,15 @@ def warm_up_in_background():
     first time), which an artist spends looking at the bound mesh instead of on the first move.
     """
     if not _compiled:
-        threading.Thread(target=_warm_up, name="detail_deform_warm_up", daemon=True).start()
+        threading.Thread(target=warm_up, name="detail_deform_warm_up", daemon=True).start()
 
 
-def _warm_up():
-    """Run the kernel once on one triangle for each output a move writes: Blender's float32, float64."""
+def warm_up():
+    """Load (or compile) the kernel now, for each output a move writes: Blender's float32, float64.
+
+    It runs it once on one triangle. Compiling holds the interpreter lock for most of its second or
+    two, so moves made meanwhile wait; the benchmarks call this first, so that they time moves only.
+    """
     decode = decoder()
     if decode is None:
         return
