@@ -340,7 +340,7 @@ def enable_extension():
     """Load the extension from this repository (a scratch repository folder holding a link to it), and
     load its compiled kernel, so that no timed move waits for numba (its compile time is not a move's)."""
     name = blender_session.enable_extension(REPO_MODULE)
-    importlib.import_module(f"{name}.deform_addon.core.kernels").warm_up()
+    importlib.import_module(f"{name}.deform_addon.core.kernels").decoder()
     from deform_addon.core import kernels  # the core rows import the core under its own name
 
-    kernels.warm_up()
+    kernels.decoder()

@@ -12,12 +12,6 @@ from deform_addon.core.smooth_rest import default_detail_size
 pytestmark = pytest.mark.skipif(kernels.decoder() is None, reason="numba is not installed")
 
 
-@pytest.fixture
-def numpy_decode(monkeypatch):
-    """Make the decode run numpy's code while the test uses it."""
-    monkeypatch.setattr(kernels, "_compiled", [None])
-
-
 def test_numba_is_installed_where_make_installs_it():
     """Every requirements file pins numba, so the suite runs the compiled path (and this file) for real."""
     assert kernels.decoder() is not None
@@ -72,7 +66,20 @@ def test_the_kernel_takes_numpys_fallbacks_for_lost_normals_and_tangents():
     assert np.isnan(out[3:]).all()  # only the vertices' rows are written
 
 
-def test_without_numba_the_numpy_code_runs(numpy_decode, monkeypatch):
+def test_without_numba_the_numpy_code_runs(monkeypatch):
     monkeypatch.setattr(kernels, "_compiled", [])
     monkeypatch.setenv("DETAIL_DEFORM_NO_NUMBA", "1")
     assert kernels.decoder() is None
+
+
+def test_a_numba_that_cannot_compile_leaves_the_numpy_code_with_one_warning(monkeypatch):
+    import numba
+
+    def broken_njit(**options):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(kernels, "_compiled", [])
+    monkeypatch.setattr(numba, "njit", broken_njit)
+    with pytest.warns(UserWarning, match="numba could not be used"):
+        assert kernels.decoder() is None
+    assert kernels.decoder() is None  # decided once

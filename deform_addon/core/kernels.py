@@ -6,23 +6,30 @@ the same operations in the same order, so its result is the same to the last bit
 the faces and one over the vertices: 3 to 4 times faster at 160k vertices. It releases the interpreter
 lock, so the blocks still decode on the worker threads side by side.
 
-numba is imported on first use (it takes 0.2 to 0.3 s), and the compiled code is cached on disk next
-to this file (the first call on a machine compiles it, about 1 s). Without numba, or with the
-environment variable ``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` returns None and the numpy code runs.
+numba is imported on first use, and the compiled code is cached on disk next to this file (the first
+use on a machine compiles it). Without numba, or with the environment variable
+``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` returns None and the numpy code runs.
 """
 
 import os
 import threading
+import warnings
 import zlib
 
 import numpy as np
 
-_compiled = []  # [the kernel] once built, [None] where numba is missing
+_compiled = []  # [the kernel] once built, [None] where numba cannot be used
 _building = threading.Lock()
 
 
 def decoder():
-    """Return the compiled ``decode_block`` kernel, or None where numba cannot be used."""
+    """Return the compiled ``_decode_block`` kernel, or None where numba cannot be used.
+
+    The first call imports numba and loads (or compiles) the kernel, for each output a move writes
+    (Blender's float32 and float64): 0.25 s, or 1 to 2 s where it is compiled; compiling holds the
+    interpreter lock most of that time. Where it fails, the numpy code runs (with one warning, unless
+    numba is simply not installed).
+    """
     with _building:
         if not _compiled:
             _compiled.append(None if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
@@ -30,45 +37,41 @@ def decoder():
 
 
 def warm_up_in_background():
-    """Import numba and load the kernel on a daemon thread, so that the first move need not wait for it.
+    """Load the kernel on a daemon thread, so that the first move need not wait for it.
 
-    A bind calls this when it is done: it takes 0.25 s (about 1.5 s where the kernel is compiled for the
-    first time), which an artist spends looking at the bound mesh instead of on the first move.
+    A bind calls this when it is done: the artist spends that quarter of a second looking at the
+    bound mesh instead of on the first move.
     """
     if not _compiled:
-        threading.Thread(target=warm_up, name="detail_deform_warm_up", daemon=True).start()
-
-
-def warm_up():
-    """Load (or compile) the kernel now, for each output a move writes: Blender's float32, float64.
-
-    It runs it once on one triangle. Compiling holds the interpreter lock for most of its second or
-    two, so moves made meanwhile wait; the benchmarks call this first, so that they time moves only.
-    """
-    decode = decoder()
-    if decode is None:
-        return
-    positions = np.zeros((3, 3))
-    positions[0, 1] = positions[1, 2] = 1.0
-    corners = [np.array([k], dtype=np.int32) for k in range(3)]
-    incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(0))
-    frame = (0, np.array([1], dtype=np.int32), np.zeros((3, 1)), 0.0)
-    for dtype in (np.float32, np.float64):
-        decode(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.array([0], dtype=np.int32),
-               np.empty((3, 3), dtype=dtype))  # fmt: skip
+        threading.Thread(target=decoder, name="detail_deform_warm_up", daemon=True).start()
 
 
 def _build():
-    """Compile (or load from the cache) the kernel; None if numba does not import."""
+    """Return the kernel, run once on one triangle for each output type; None if that fails."""
     try:
         import numba
-    except ImportError:  # not installed, or built for another numpy
+    except ImportError:  # not installed
         return None
-    # numba names a cache entry after the file and the function, but loading one imports the module
-    # that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.… in Blender
-    # and as deform_addon.… from the command line, so each import name gets entries of its own.
-    _decode_block.__qualname__ = f"_decode_block_{zlib.crc32(__name__.encode()):08x}"
-    return numba.njit(nogil=True, cache=True)(_decode_block)
+    try:
+        # numba names a cache entry after the file and the function, but loading one imports the
+        # module that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.…
+        # in Blender and as deform_addon.… from the command line: each import name gets its own.
+        _decode_block.__qualname__ = f"_decode_block_{zlib.crc32(__name__.encode()):08x}"
+        kernel = numba.njit(nogil=True, cache=True)(_decode_block)
+        positions = np.zeros((3, 3))
+        positions[0, 1] = positions[1, 2] = 1.0
+        corners = [np.array([k], dtype=np.int32) for k in range(3)]
+        incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(0))
+        frame = (0, np.array([1], dtype=np.int32), np.zeros((3, 1)), 0.0)
+        for dtype in (np.float32, np.float64):
+            out = np.zeros((3, 3), dtype=dtype)
+            kernel(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.array([0], dtype=np.int32), out)
+            if not np.isfinite(out).all():
+                raise ArithmeticError("the kernel gave a non-finite position on a plain triangle")
+        return kernel
+    except Exception as error:  # numba built for another numpy, or unable to compile here
+        warnings.warn(f"Detail Deform decodes details with numpy: numba could not be used ({error}).", stacklevel=2)
+        return None
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,
