@@ -60,12 +60,14 @@ def machine_description():
         memory = None
     load = ", ".join(f"{value:.2f}" for value in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     gigabytes = f"{memory / 2**20:.0f} GB RAM, " if memory else ""
-    try:
+    from deform_addon.core import kernels
+
+    if kernels.decoder() is not None:
         import numba
 
         decode = f"detail decode compiled by numba {numba.__version__}"
-    except ImportError:
-        decode = "detail decode in numpy (no numba)"
+    else:
+        decode = "detail decode in numpy"
     return (
         f"{model}, {os.cpu_count()} cores, {gigabytes}{platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, bpy {bpy.app.version_string}, numpy {np.__version__}, {decode}; "

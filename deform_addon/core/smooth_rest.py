@@ -33,7 +33,7 @@ def default_detail_size(vertices, triangles):
 
     vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int (checked).
     """
-    by_axis = np.asarray(vertices, dtype=np.float64).T
+    by_axis = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)
     triangles = np.asarray(triangles)
     lengths_sq = np.empty(triangles.shape)  # (m, 3): corner k to corner k - 1, summed x, y, z in turn
     for k in range(3):
