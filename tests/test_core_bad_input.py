@@ -138,3 +138,36 @@ def test_a_numerically_singular_system_is_regularised_with_a_warning():
     singular = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
     x = _factor_with_fallback(singular, warnings).solve(np.array([1.0, 1.0]))
     assert np.isfinite(x).all() and "regularised" in warnings[0]
+
+
+def test_an_out_array_of_another_layout_or_type_gets_the_same_result(woody):
+    """A float32 (Blender's), Fortran-ordered or float16 ``out`` holds the float64 result, rounded to it."""
+    vertices, triangles, ids = woody
+    deformer = Deformer(vertices, triangles, ids)
+    expected = deformer.deform(lift())
+    for out in (np.empty((len(vertices), 3), np.float32), np.empty((len(vertices), 3), order="F"),
+                np.empty((len(vertices), 3), np.float16)):  # fmt: skip
+        assert deformer.deform(lift(), out=out) is out
+        np.testing.assert_array_equal(out, expected.astype(out.dtype))
+
+
+@pytest.mark.parametrize(
+    "out, message",
+    [
+        (np.empty((10, 3)), r"out must be a \(\d+, 3\) float array, not a float64 array of shape \(10, 3\)"),
+        ("positions", r"out must be a \(\d+, 3\) float array, not str"),
+        ("ints", r"not a int64 array"),
+        ("read-only", "out is read-only"),
+    ],
+)
+def test_a_bad_out_array_is_one_sentence_not_a_crash(woody, out, message):
+    """The compiled decode writes rows without bounds checks, so ``out`` is checked before any move."""
+    vertices, triangles, ids = woody
+    deformer = Deformer(vertices, triangles, ids)
+    if isinstance(out, str) and out == "ints":
+        out = np.zeros((len(vertices), 3), dtype=np.int64)
+    elif isinstance(out, str) and out == "read-only":
+        out = np.zeros((len(vertices), 3))
+        out.flags.writeable = False
+    with pytest.raises(ValueError, match=message):
+        deformer.deform(lift(), out=out)

@@ -340,6 +340,7 @@ class Deformer:
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
+        _check_out(out, len(self._rest))
         if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
             return _copy_into(self._rest, out)
         with self._lock:
@@ -350,11 +351,14 @@ class Deformer:
                 result_work[:, : len(self._free)] = smooth_free  # the start (what 0 steps give)
                 self._refine_rigidly(result_work, "rest", T)
                 return self._gather(result_work, out)
-            out = np.empty((len(self._rest), 3)) if out is None else out
-            self._details.decode_into(out, smooth_work)  # straight into the rows (1M vertices: 9.6 ms less)
-            out[self._handle_vertices] = smooth_work[:, self._handle_columns].T
+            rows = out if _decodes_into(out) else np.empty((len(self._rest), 3))
+            self._details.decode_into(rows, smooth_work)  # straight into the rows (1M vertices: 9.6 ms less)
+            rows[self._handle_vertices] = smooth_work[:, self._handle_columns].T
             if len(self._kept_at_rest):
-                out[self._kept_at_rest] = self._rest[self._kept_at_rest]
+                rows[self._kept_at_rest] = self._rest[self._kept_at_rest]
+            if out is None or rows is out:
+                return rows
+            out[...] = rows  # a Fortran-ordered or float16 out, say
             return out
 
     def stage(self, name, transforms=None, *, rotations=None):
@@ -452,6 +456,22 @@ def _frozen_rows(positions_t):
     rows = np.ascontiguousarray(positions_t.T)
     rows.flags.writeable = False
     return rows
+
+
+def _check_out(out, n_vertices):
+    """Raise ``ValueError`` unless ``out`` is None or a writable ``(n, 3)`` float array."""
+    if out is None:
+        return
+    if not isinstance(out, np.ndarray) or out.shape != (n_vertices, 3) or out.dtype.kind != "f":
+        what = f"a {out.dtype} array of shape {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
+        raise ValueError(f"out must be a ({n_vertices}, 3) float array, not {what}.")
+    if not out.flags.writeable:
+        raise ValueError("out is read-only, so the result cannot be written into it.")
+
+
+def _decodes_into(out):
+    """Return True if the decode can write into ``out`` itself: a C-ordered float32 or float64 array."""
+    return out is not None and out.flags.c_contiguous and out.dtype in (np.float32, np.float64)
 
 
 def _copy_into(positions, out):
