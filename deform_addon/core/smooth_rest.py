@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .bilaplacian import restrict
+from .topology import face_shape
 
 #: The default detail size, in mean edge lengths of the rest mesh (the quality benchmark's choice:
 #: 3 to 5 keeps every scene's largest stretch low; from 7 on, thin parts collapse again).
@@ -31,15 +32,10 @@ DEFAULT_DETAIL_EDGES = 5.0
 def default_detail_size(vertices, triangles):
     """Return the default detail size of a mesh: ``DEFAULT_DETAIL_EDGES`` mean edge lengths.
 
-    vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int (checked).
+    vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int (checked). Every edge counts once per face.
     """
-    by_axis = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)
-    triangles = np.asarray(triangles)
-    lengths_sq = np.empty(triangles.shape)  # (m, 3): corner k to corner k - 1, summed x, y, z in turn
-    for k in range(3):
-        dx, dy, dz = (np.take(row, triangles[:, k]) - np.take(row, triangles[:, k - 1]) for row in by_axis)
-        lengths_sq[:, k] = dx * dx + dy * dy + dz * dz
-    return DEFAULT_DETAIL_EDGES * float(np.sqrt(lengths_sq).mean())
+    _double_areas, edges_sq = face_shape(vertices, triangles)
+    return DEFAULT_DETAIL_EDGES * float(np.sqrt(edges_sq).mean())
 
 
 def carry_offset(phi_t, offset_t):
