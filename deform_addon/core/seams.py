@@ -23,7 +23,9 @@ def weld(vertices, triangles, tolerance):
     vertices = np.asarray(vertices, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
     n = len(vertices)
-    used = np.unique(triangles)
+    in_a_triangle = np.zeros(n, dtype=bool)
+    in_a_triangle[triangles] = True  # a mask, not np.unique: no sort (0.25 s at 1M vertices)
+    used = np.flatnonzero(in_a_triangle)
     pairs = cKDTree(vertices[used]).query_pairs(float(tolerance), output_type="ndarray") if len(used) else []
     if not len(pairs):
         return vertices, triangles, np.arange(n)
