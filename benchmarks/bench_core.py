@@ -63,8 +63,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=30, help="moves per row (default %(default)s)")
     args = parser.parse_args(argv)
     machine = f"{platform.machine()}, {os.cpu_count()} cores"
-    decode = "compiled (numba)" if kernels.decoder() is not None else "numpy"  # loaded before any timing
-    print(f"# core benchmark, {machine}, solver {BACKENDS[0]}, decode {decode}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
+    decode = kernels.describe()  # loads the kernel before any timing
+    print(f"# core benchmark, {machine}, solver {BACKENDS[0]}, {decode}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
     columns = ["vertices", "handles", "detail", "rotations", "bind s", "factor s", "basis s", "detail s"]
     columns += ["move ms", "product ms", "ratio", "Phi MB", "peak MB"]
     print(" ".join(f"{name:>10}" for name in columns), flush=True)

@@ -62,12 +62,7 @@ def machine_description():
     gigabytes = f"{memory / 2**20:.0f} GB RAM, " if memory else ""
     from deform_addon.core import kernels
 
-    if kernels.decoder() is not None:
-        import numba
-
-        decode = f"detail decode compiled by numba {numba.__version__}"
-    else:
-        decode = "detail decode in numpy"
+    decode = kernels.describe()  # loads the kernel before any timing
     return (
         f"{model}, {os.cpu_count()} cores, {gigabytes}{platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, bpy {bpy.app.version_string}, numpy {np.__version__}, {decode}; "

@@ -15,6 +15,7 @@ pytestmark = pytest.mark.skipif(kernels.decoder() is None, reason="numba is not 
 def test_numba_is_installed_where_make_installs_it():
     """Every requirements file pins numba, so the suite runs the compiled path (and this file) for real."""
     assert kernels.decoder() is not None
+    assert kernels.describe().startswith("detail decode compiled by numba ")
 
 
 @pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))
@@ -70,6 +71,7 @@ def test_without_numba_the_numpy_code_runs(monkeypatch):
     monkeypatch.setattr(kernels, "_compiled", [])
     monkeypatch.setenv("DETAIL_DEFORM_NO_NUMBA", "1")
     assert kernels.decoder() is None
+    assert kernels.describe() == "detail decode in numpy"
 
 
 def test_a_numba_that_cannot_compile_leaves_the_numpy_code_with_one_warning(monkeypatch):

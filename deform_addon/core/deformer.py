@@ -31,7 +31,7 @@ from .details import Details
 from .smooth_rest import carry_offset, smooth_rest_free, system_matrix
 from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
-from .validation import check_handle_ids, check_mesh, check_transforms
+from .validation import check_handle_ids, check_mesh, check_out, check_transforms
 
 #: The surfaces a deformer can give, in the order of the method (the add-on's stages are these in capitals).
 STAGES = ("rest", "smooth", "smooth_deformed", "result")
@@ -263,9 +263,9 @@ class Deformer:
             np.matmul(transforms[h, :3, :], self._handle_rest_t[:, block], out=smooth_work[:, columns])
         return smooth_free
 
-    def _gather(self, work, out=None, dtype=np.float64):
+    def _gather(self, work, out=None):
         """Return the ``(n, 3)`` positions of the ``(3, n)`` work columns in the mesh's order (into out)."""
-        out = np.empty((len(self._rest), 3), dtype=dtype) if out is None else out
+        out = np.empty((len(self._rest), 3)) if out is None else out
         for axis in range(3):  # faster than one take of (3, n) and a transposed copy (and than 2 threads)
             out[:, axis] = work[axis][self._column_of]
         return out
@@ -340,7 +340,7 @@ class Deformer:
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
-        _check_out(out, len(self._rest))
+        check_out(out, len(self._rest))
         if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
             return _copy_into(self._rest, out)
         with self._lock:
@@ -456,17 +456,6 @@ def _frozen_rows(positions_t):
     rows = np.ascontiguousarray(positions_t.T)
     rows.flags.writeable = False
     return rows
-
-
-def _check_out(out, n_vertices):
-    """Raise ``ValueError`` unless ``out`` is None or a writable ``(n, 3)`` float array."""
-    if out is None:
-        return
-    if not isinstance(out, np.ndarray) or out.shape != (n_vertices, 3) or out.dtype.kind != "f":
-        what = f"a {out.dtype} array of shape {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
-        raise ValueError(f"out must be a ({n_vertices}, 3) float array, not {what}.")
-    if not out.flags.writeable:
-        raise ValueError("out is read-only, so the result cannot be written into it.")
 
 
 def _decodes_into(out):

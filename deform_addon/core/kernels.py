@@ -20,6 +20,7 @@ import numpy as np
 
 _compiled = []  # [the kernel] once built, [None] where numba cannot be used
 _building = threading.Lock()
+_warming = []  # the one warm-up thread, once started
 
 
 def decoder():
@@ -36,14 +37,24 @@ def decoder():
     return _compiled[0]
 
 
+def describe():
+    """Return which detail decode runs, in a few words (loading the kernel if it is not yet)."""
+    if decoder() is None:
+        return "detail decode in numpy"
+    import numba
+
+    return f"detail decode compiled by numba {numba.__version__}"
+
+
 def warm_up_in_background():
     """Load the kernel on a daemon thread, so that the first move need not wait for it.
 
     A bind calls this when it is done: the artist spends that quarter of a second looking at the
     bound mesh instead of on the first move.
     """
-    if not _compiled:
-        threading.Thread(target=decoder, name="detail_deform_warm_up", daemon=True).start()
+    if not _compiled and not _warming:
+        _warming.append(threading.Thread(target=decoder, name="detail_deform_warm_up", daemon=True))
+        _warming[0].start()
 
 
 def _build():

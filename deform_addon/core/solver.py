@@ -52,9 +52,7 @@ class SparseCholesky:
         self.size = self._lower.shape[0]
         try:
             if self.backend == "cvxopt":
-                self._triplets = _cvxopt_triplets(self._lower)
-                self._factor = _cvxopt_cholmod.symbolic(self._triplets, uplo="L")
-                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+                self._triplets, self._factor = _cvxopt_factor(self._lower)
             else:
                 self._factor = _cholespy_factor(self._lower)
         except (ArithmeticError, ValueError):
@@ -78,9 +76,7 @@ class SparseCholesky:
                 self._triplets.V = _cvxopt_matrix(lower.data)  # the values in the same (column) order
                 _cvxopt_cholmod.numeric(self._triplets, self._factor)
             elif self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
-                self._triplets = _cvxopt_triplets(lower)
-                self._factor = _cvxopt_cholmod.symbolic(self._triplets, uplo="L")
-                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+                self._triplets, self._factor = _cvxopt_factor(lower)
             else:
                 self._factor = _cholespy_factor(lower)
         except (ArithmeticError, ValueError):
@@ -94,7 +90,7 @@ class SparseCholesky:
         ``cholmod_spsolve``): 2.3 times faster per column at 160k vertices, so several columns go that way.
         """
         if sp.issparse(right_sides) and self.backend == "cvxopt":
-            columns = _cvxopt_triplets(right_sides.tocsc().astype(np.float64))
+            columns = _cvxopt_triplets(right_sides.astype(np.float64))
             return _cvxopt_solve_columns(self._factor, columns, right_sides.shape)
         b = right_sides.toarray() if sp.issparse(right_sides) else np.asarray(right_sides, dtype=np.float64)
         if self.backend == "cvxopt" and b.ndim == 2 and b.shape[1] > 1:
@@ -137,17 +133,25 @@ def _cholespy_factor(lower):
     )
 
 
-def _cvxopt_triplets(lower):
-    """Return a sorted CSC matrix (``lower``) as a cvxopt sparse matrix, whose values are in the same order.
+def _cvxopt_triplets(matrix):
+    """Return a scipy sparse float64 matrix as a cvxopt one; for sorted CSC, the values in the same order.
 
     The triplets go to cvxopt as numpy arrays through the buffer protocol, not as Python lists. Its
     integer matrices hold ``Py_ssize_t`` (``np.intp``: 64-bit on Linux, macOS and Windows alike, where
     C ``long`` and so ``np.dtype('l')`` is 32-bit), so the indices are copied once, without a conversion.
     """
-    coo = lower.tocoo()
+    coo = matrix.tocoo()
     return _cvxopt_spmatrix(
         _cvxopt_matrix(coo.data),
         _cvxopt_matrix(coo.row.astype(np.intp)),
         _cvxopt_matrix(coo.col.astype(np.intp)),
-        lower.shape,
+        matrix.shape,
     )
+
+
+def _cvxopt_factor(lower):
+    """Return ``(triplets, factor)``: ``lower`` (sorted CSC) as cvxopt's matrix, and CHOLMOD's factor of it."""
+    triplets = _cvxopt_triplets(lower)
+    factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
+    _cvxopt_cholmod.numeric(triplets, factor)
+    return triplets, factor

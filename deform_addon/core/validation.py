@@ -77,3 +77,17 @@ def check_transforms(transforms, n_handles):
     if not np.isfinite(T).all():
         raise ValueError("A handle transform contains NaN or infinite entries.")
     return T
+
+
+def check_out(out, n_vertices):
+    """Raise ``ValueError`` unless ``out`` is None or a writable ``(n, 3)`` float array.
+
+    The compiled detail decode writes rows without bounds checks, so this runs before any move.
+    """
+    if out is None:
+        return
+    if not isinstance(out, np.ndarray) or out.shape != (n_vertices, 3) or out.dtype.kind != "f":
+        what = f"a {out.dtype} array of shape {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
+        raise ValueError(f"out must be a ({n_vertices}, 3) float array, not {what}.")
+    if not out.flags.writeable:
+        raise ValueError("out is read-only, so the result cannot be written into it.")
