@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 #: Right sides solved per call: a multiple of the four CHOLMOD solves at once, few enough that the
 #: sparse solution cvxopt returns (16 bytes an entry) stays small beside the basis.
-COLUMNS_PER_SOLVE = 8
+COLUMNS_PER_SOLVE = 4
 
 
 def handle_basis(factor, coupling, rest_constrained, handle_of_constrained, n_handles, progress=None):

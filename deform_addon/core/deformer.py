@@ -28,7 +28,7 @@ from .arap import RigidRefinement, blended_rotations
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .details import Details
-from .smooth_rest import carry_offset, smooth_rest_free, system_matrix
+from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_mesh, check_out, check_transforms
@@ -130,6 +130,10 @@ class Deformer:
         with self._lock:
             self._rebind(handle_ids, progress, n_handles)
 
+    def _system(self, free_c):
+        """Return ``A_ff`` for the compact free indices ``(n_f,)``, as its lower triangle (sorted CSC)."""
+        return lower_triangle(restrict(self._energy, free_c, free_c))
+
     def _rebind(self, handle_ids, progress, n_handles):
         started = time.perf_counter()
         n = len(self._rest)
@@ -158,30 +162,25 @@ class Deformer:
         if len(free):
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
-            system = lower_triangle(restrict(self._energy, free_c, free_c))  # the full A_ff is freed here
-            factor = _factor_with_fallback(system, warnings, lower=True)
-            del system
+            coupling = restrict(self._energy, free_c, constrained_c)
+            pull = detail_pull(self._operators.mass[free_c], self.detail_size) if self.detail_size > 0 else None
+            # With a detail size, A_ff + diag(pull) is factored first and A_ff after it, so that the
+            # second factorisation's work space is not needed beside the basis (270 MB at 1M vertices).
+            factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
             self.timings["factor"] = time.perf_counter() - factor_started
+            if pull is not None:
+                smooth_free_t = smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
+                factor = _refactored(factor, None, lambda: self._system(free_c), warnings)
+                self.timings["detail size"] = time.perf_counter() - factor_started - self.timings["factor"]
             if progress:
                 progress(0.1)
             basis_started = time.perf_counter()
-            coupling = restrict(self._energy, free_c, constrained_c)
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
-            if self.detail_size > 0:
-                smooth_started = time.perf_counter()
-                smooth_free_t = smooth_rest_free(
-                    self._operators.mass[free_c],
-                    self._rest[free],
-                    coupling,
-                    self._rest[constrained],
-                    self.detail_size,
-                    lambda pull: _refactored(factor, pull, lambda: system_matrix(self._energy, free_c, pull), warnings),
-                )
+            del factor
+            if pull is not None:
                 identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
                 carry_offset(phi_t, smooth_free_t - identity @ phi_t)
-                self.timings["detail size"] = time.perf_counter() - smooth_started
-            del factor
         else:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
@@ -417,38 +416,36 @@ def _checked_rotations(rotations):
     return rotations
 
 
-def _factor_with_fallback(matrix, warnings, backend=None, lower=False):
+def _factor_with_fallback(matrix, warnings, backend=None, lower=False, diagonal=None):
     """Return the Cholesky factor of ``matrix``; if rounding makes it indefinite, of a regularised one.
 
     Needle triangles just above the degenerate threshold can make ``A_ff`` numerically indefinite;
     adding 1e-9 of its mean diagonal to the diagonal restores a factor, at a relative change of the
     smooth surface far below what is visible. ``warnings`` gets a sentence when that happens.
-    backend, lower: as for ``SparseCholesky``.
+    backend, lower, diagonal: as for ``SparseCholesky`` (the regularised factor's own matrix then
+    has the shift in it).
     """
     try:
-        factor = SparseCholesky(matrix, backend, lower=lower)
-        factor.shift = 0.0
+        return SparseCholesky(matrix, backend, lower=lower, diagonal=diagonal)
     except ValueError:
         shift = 1e-9 * float(matrix.diagonal().mean())
-        factor = SparseCholesky(matrix + shift * sp.identity(matrix.shape[0], format="csc"), backend)
-        factor.shift = shift
+        shifted = matrix + shift * sp.identity(matrix.shape[0], format="csc")
         warnings.append("The smoothing system was regularised slightly: the mesh has near-degenerate triangles.")
-    return factor
+        return SparseCholesky(shifted, backend, diagonal=diagonal)
 
 
 def _refactored(factor, diagonal, matrix, warnings):
-    """Return ``factor`` (of ``_factor_with_fallback``) refactored for its matrix plus ``diag(diagonal)``.
+    """Return ``factor`` (of ``_factor_with_fallback``) refactored for its own matrix plus ``diag(diagonal)``.
 
-    It keeps the symbolic analysis (see ``SparseCholesky.refactor_with_diagonal``) and takes any
-    regularising shift back out; if the sum is not positive definite as it is, ``matrix()`` (the sum)
-    is factored anew with the fallback.
+    It keeps the symbolic analysis (see ``SparseCholesky.refactor_with_diagonal``); if the sum is not
+    positive definite, ``matrix()`` (the matrix alone, as a lower triangle) is factored anew with the
+    fallback.
     """
     try:
-        factor.refactor_with_diagonal(diagonal - factor.shift)
-        factor.shift = 0.0
+        factor.refactor_with_diagonal(diagonal)
         return factor
     except ValueError:
-        return _factor_with_fallback(matrix(), warnings)
+        return _factor_with_fallback(matrix(), warnings, lower=True, diagonal=diagonal)
 
 
 def _frozen_rows(positions_t):

@@ -19,9 +19,7 @@ course's displacement; moving every handle by one rigid T gives T B exactly. Fol
 """
 
 import numpy as np
-import scipy.sparse as sp
 
-from .bilaplacian import restrict
 from .topology import face_shape
 
 #: The default detail size, in mean edge lengths of the rest mesh (the quality benchmark's choice:
@@ -49,19 +47,16 @@ def carry_offset(phi_t, offset_t):
         phi_t[4 * h : 4 * h + 3] += phi_t[4 * h + 3] * offset_t
 
 
-def smooth_rest_free(mass_free, rest_free, coupling, rest_constrained, detail_size, factor):
-    """Return ``B_f`` by axis, ``(3, n_f)`` float64, for detail size ``L = detail_size > 0``.
+def detail_pull(mass_free, detail_size):
+    """Return the pull towards S of every free vertex, ``M_ff / L^4``, ``(n_f,)`` (the masses ``(n_f,)``)."""
+    return mass_free / detail_size**4
 
-    mass_free: ``(n_f,)`` the Voronoi masses of the free vertices; rest_free, rest_constrained:
-    ``(n_f, 3)``, ``(n_c, 3)`` rest positions; coupling: ``A_fc``, ``(n_f, n_c)`` sparse; factor: a
-    callable taking the pull ``(n_f,)`` and returning a ``SparseCholesky`` of ``A_ff + diag(pull)``
-    (the deformer refactors the one of ``A_ff`` it has: same pattern).
+
+def smooth_rest_free(pull, rest_free, coupling, rest_constrained, factor):
+    """Return ``B_f`` by axis, ``(3, n_f)`` float64, for the pull ``(n_f,)`` of a detail size.
+
+    rest_free, rest_constrained: ``(n_f, 3)``, ``(n_c, 3)`` rest positions; coupling: ``A_fc``,
+    ``(n_f, n_c)`` sparse; factor: a ``SparseCholesky`` of ``A_ff + diag(pull)``.
     """
-    pull = mass_free / detail_size**4
     right = pull[:, None] * rest_free - coupling @ rest_constrained
-    return factor(pull).solve(right).T
-
-
-def system_matrix(energy, free, pull):
-    """Return ``A_ff + diag(pull)``, ``(n_f, n_f)`` CSC: the system of ``smooth_rest_free``."""
-    return restrict(energy, free, free) + sp.diags(pull, format="csc")
+    return factor.solve(right).T

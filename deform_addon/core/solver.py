@@ -33,52 +33,72 @@ NOT_POSITIVE_DEFINITE = (
 )
 
 
+LACKS_DIAGONAL = "The matrix lacks diagonal entries, so a diagonal cannot be added to its factor."
+
+
 class SparseCholesky:
     """The factor of a symmetric positive definite ``(n, n)`` sparse matrix; solves many right sides.
 
     matrix: scipy sparse, symmetric (only its lower triangle is read); backend: one of ``BACKENDS``,
     the first by default; lower: matrix is already its lower triangle as sorted CSC float64
-    (``lower_triangle``), which the factor then keeps without a copy (``refactor_with_diagonal``
-    changes it): at a million vertices the copy and the full matrix cost 360 MB at the peak.
+    (``lower_triangle``), which is then taken as it is, without a copy (cholespy keeps it, and
+    ``refactor_with_diagonal`` changes its values): at a million vertices a copy and the full matrix
+    cost 360 MB at the peak. diagonal: optional ``(n,)``; the factor is then of ``matrix +
+    diag(diagonal)``, and ``refactor_with_diagonal`` can still go back to the matrix itself.
     """
 
-    def __init__(self, matrix, backend=None, *, lower=False):
+    def __init__(self, matrix, backend=None, *, lower=False, diagonal=None):
         if not BACKENDS:
             raise ValueError("No sparse Cholesky solver is installed (cvxopt or cholespy is needed).")
         self.backend = backend or BACKENDS[0]
         if self.backend not in BACKENDS:
             raise ValueError(f"The solver {self.backend!r} is not installed; choose one of {', '.join(BACKENDS)}.")
-        self._lower = matrix if lower else lower_triangle(matrix)
-        self.size = self._lower.shape[0]
+        lower_part = matrix if lower else lower_triangle(matrix)
+        self.size = lower_part.shape[0]
+        self._diagonal_at = _diagonal_positions(lower_part)
+        if self._diagonal_at is None and diagonal is not None:
+            raise ValueError(LACKS_DIAGONAL)
+        self._own_diagonal = None if self._diagonal_at is None else lower_part.data[self._diagonal_at]  # a copy
+        if diagonal is not None:
+            lower_part.data[self._diagonal_at] += diagonal
         try:
             if self.backend == "cvxopt":
-                self._triplets, self._factor = _cvxopt_factor(self._lower)
+                self._triplets, self._factor = _cvxopt_factor(lower_part)
             else:
-                self._factor = _cholespy_factor(self._lower)
+                self._factor = _cholespy_factor(lower_part)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
+        finally:
+            if diagonal is not None:  # the matrix's own values again (cvxopt has its copy)
+                lower_part.data[self._diagonal_at] = self._own_diagonal
+        # cvxopt holds the values in the same (column) order, so its copy is all a refactor needs and
+        # the scipy one is let go (120 MB at a million vertices); cholespy keeps none, so it stays.
+        cvxopt_has_all = self.backend == "cvxopt" and len(self._triplets.V) == lower_part.nnz
+        self._lower = None if cvxopt_has_all else lower_part
 
-    def refactor_with_diagonal(self, diagonal):
-        """Become the factor of the matrix plus ``diag(diagonal)`` (``(n,)``); this one is lost.
+    def refactor_with_diagonal(self, diagonal=None):
+        """Become the factor of the matrix it was made with plus ``diag(diagonal)`` (``(n,)``, None for
+        the matrix itself); the factor it was is lost.
 
         The sparsity pattern stays (the diagonal is in it), so cvxopt keeps its symbolic analysis (the
         fill-reducing ordering) and its matrix, and only redoes the numeric factorisation. Raises
         ``ValueError`` if the sum is not positive definite; the factor is unusable then.
         """
-        lower = self._lower
-        first = lower.indptr[:-1]  # sorted lower triangle: a column's diagonal entry comes first
-        first_row = lower.indices[np.minimum(first, max(lower.nnz - 1, 0))]
-        if not ((np.diff(lower.indptr) > 0) & (first_row == np.arange(self.size))).all():
-            raise ValueError("The matrix lacks diagonal entries, so a diagonal cannot be added to its factor.")
-        lower.data[first] += diagonal
+        if self._diagonal_at is None:
+            raise ValueError(LACKS_DIAGONAL)
+        new_diagonal = self._own_diagonal if diagonal is None else self._own_diagonal + diagonal
         try:
-            if self.backend == "cvxopt" and len(self._triplets.V) == lower.nnz:
-                self._triplets.V = _cvxopt_matrix(lower.data)  # the values in the same (column) order
+            if self._lower is None:  # cvxopt's values, in the order of the sorted lower triangle
+                values = np.array(self._triplets.V).ravel()
+                values[self._diagonal_at] = new_diagonal
+                self._triplets.V = _cvxopt_matrix(values)
                 _cvxopt_cholmod.numeric(self._triplets, self._factor)
-            elif self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
-                self._triplets, self._factor = _cvxopt_factor(lower)
+                return
+            self._lower.data[self._diagonal_at] = new_diagonal
+            if self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
+                self._triplets, self._factor = _cvxopt_factor(self._lower)
             else:
-                self._factor = _cholespy_factor(lower)
+                self._factor = _cholespy_factor(self._lower)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
@@ -117,6 +137,15 @@ def _cvxopt_solve_columns(factor, right_sides, shape):
     for column, (start, stop) in enumerate(zip(starts[:-1], starts[1:], strict=True)):
         columns[column, rows[start:stop]] = values[start:stop]
     return columns.T
+
+
+def _diagonal_positions(lower):
+    """Return where each column's diagonal entry is among the values of ``lower`` (sorted lower-triangular
+    CSC), ``(n,)`` int, or None if a column lacks it: sorted, a column's diagonal entry comes first."""
+    first = lower.indptr[:-1]
+    first_row = lower.indices[np.minimum(first, max(lower.nnz - 1, 0))]
+    has_diagonal = (np.diff(lower.indptr) > 0) & (first_row == np.arange(lower.shape[0]))
+    return first.astype(np.intp) if has_diagonal.all() else None
 
 
 def lower_triangle(matrix):
