@@ -1,4 +1,5 @@
-"""The compiled detail decode (``core.kernels``) gives what the numpy decode gives, in every branch."""
+"""The compiled loops (``core.kernels``) give what the numpy code gives: the detail decode in every
+branch, the rigid steps' local fit on the survey's scenes."""
 
 import numpy as np
 import pytest
@@ -14,8 +15,8 @@ pytestmark = pytest.mark.skipif(kernels.decoder() is None, reason="numba is not 
 
 def test_numba_is_installed_where_make_installs_it():
     """Every requirements file pins numba, so the suite runs the compiled path (and this file) for real."""
-    assert kernels.decoder() is not None
-    assert kernels.describe().startswith("detail decode compiled by numba ")
+    assert kernels.decoder() is not None and kernels.rigid_fit() is not None
+    assert kernels.describe().startswith("detail decode and rigid fit compiled by numba ")
 
 
 @pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))
@@ -25,10 +26,26 @@ def test_the_compiled_move_equals_the_numpy_move(name, detail, monkeypatch):
     size = default_detail_size(vertices, triangles) if detail == "auto" else 0.0
     deformer = Deformer(vertices, triangles, ids, detail_size=size)
     compiled = deformer.deform(transforms)
-    monkeypatch.setattr(kernels, "_compiled", [None])
+    monkeypatch.setattr(kernels, "_compiled", [{}])
     with_numpy = deformer.deform(transforms)
     scale = np.ptp(vertices, axis=0).max()
     np.testing.assert_allclose(compiled, with_numpy, rtol=0, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))
+def test_the_compiled_rigid_move_equals_the_numpy_rigid_move(name, monkeypatch):
+    """The fit sums a ring spoke by spoke, scipy axis by axis: the last bits may differ, ten steps on."""
+    vertices, triangles, ids, transforms = survey(name)
+    deformer = Deformer(vertices, triangles, ids, detail_size=default_detail_size(vertices, triangles))
+    compiled = deformer.deform(transforms, rotations="rigid")
+    smooth_compiled = deformer.stage("smooth_deformed", transforms, rotations="rigid")
+    monkeypatch.setattr(kernels, "_compiled", [{}])
+    with_numpy = deformer.deform(transforms, rotations="rigid")
+    scale = np.ptp(vertices, axis=0).max()
+    assert not np.allclose(with_numpy, deformer.deform(transforms, rotations="linear"), atol=1e-3 * scale)
+    np.testing.assert_allclose(compiled, with_numpy, rtol=0, atol=1e-10 * scale)
+    smooth_numpy = deformer.stage("smooth_deformed", transforms, rotations="rigid")
+    np.testing.assert_allclose(smooth_compiled, smooth_numpy, rtol=0, atol=1e-10 * scale)
 
 
 def _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below):
@@ -70,8 +87,8 @@ def test_the_kernel_takes_numpys_fallbacks_for_lost_normals_and_tangents():
 def test_without_numba_the_numpy_code_runs(monkeypatch):
     monkeypatch.setattr(kernels, "_compiled", [])
     monkeypatch.setenv("DETAIL_DEFORM_NO_NUMBA", "1")
-    assert kernels.decoder() is None
-    assert kernels.describe() == "detail decode in numpy"
+    assert kernels.decoder() is None and kernels.rigid_fit() is None
+    assert kernels.describe() == "detail decode and rigid fit in numpy"
 
 
 def test_a_numba_that_cannot_compile_leaves_the_numpy_code_with_one_warning(monkeypatch):
@@ -84,4 +101,4 @@ def test_a_numba_that_cannot_compile_leaves_the_numpy_code_with_one_warning(monk
     monkeypatch.setattr(numba, "njit", broken_njit)
     with pytest.warns(UserWarning, match="numba could not be used"):
         assert kernels.decoder() is None
-    assert kernels.decoder() is None  # decided once
+    assert kernels.decoder() is None and kernels.rigid_fit() is None  # decided once

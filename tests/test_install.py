@@ -61,6 +61,7 @@ assert scipy.__version__ == expected["scipy"], (scipy.__version__, expected)
 assert numba.__version__ == expected["numba"], (numba.__version__, expected)
 kernels = importlib.import_module(ADDON + ".deform_addon.core.kernels")
 assert kernels.decoder() is not None, "the bundled numba does not compile the detail decode"
+assert kernels.rigid_fit() is not None, "the bundled numba does not compile the rigid fit"
 
 # One bind and one update on a grid: "fixed" has no Empty, "handle" follows its Empty up by 1.
 bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=2.0)

@@ -20,6 +20,7 @@ from functools import partial
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
 from .normals import VertexNormals
 from .parallel import piece_bounds, run_together
 
@@ -54,13 +55,17 @@ class RigidRefinement:
         weights = -stiffness.copy()  # w_ij > 0 off the diagonal for well-shaped triangles
         weights.setdiag(0.0)
         weights.eliminate_zeros()
-        weights = weights.tocoo()
+        ring_start = weights.indptr.astype(np.int32)
+        weights = weights.tocoo()  # in the rows' order
         i, j, w = weights.row, weights.col, weights.data
         rest = rest_t[:, used]
         spokes = rest[:, i] - rest[:, j]  # e_ij = s_i - s_j, (3, e)
         n = len(used)
+        weighted_spokes = w * spokes
+        #: The one-ring as the compiled fit reads it: spoke starts, neighbours, ``w_ij e_ij`` (3, e).
+        self._ring = (ring_start, j.astype(np.int32), weighted_spokes)
         # W_a: (i, j) -> w_ij e_ij[a]; stacked so that one product gives all nine covariance entries.
-        by_axis = [sp.csr_matrix((w * spokes[a], (i, j)), shape=(n, n)) for a in range(3)]
+        by_axis = [sp.csr_matrix((weighted_spokes[a], (i, j)), shape=(n, n)) for a in range(3)]
         self._spokes_by_neighbour = sp.vstack(by_axis).tocsr()  # (3n, n)
         self._spokes_to_vertex = sp.hstack(by_axis).tocsr()  # (n, 3n)
         #: sum_j w_ij e_ij at each vertex, (3, n)
@@ -73,11 +78,13 @@ class RigidRefinement:
         local = position_of[triangles]
         self._normals = _ThreadedNormals(local[(local >= 0).all(axis=1)], n)
         self._rest_normals = self._normals(rest)
-        self._normal_weight = (
+        normal_weight = (
             np.abs(w * (spokes * spokes).sum(axis=0))
             @ sp.csr_matrix((np.ones(len(i)), (np.arange(len(i)), i)), shape=(len(i), n))
             / 2
         )
+        self._normal_term = normal_weight * self._rest_normals  # (3, n)
+        self._pieces = piece_bounds(n, most=2)
 
     def refine(self, free_t, fixed_t, iterations, start_free=None, start_fixed=None):
         """Return the ``(3, n_f)`` free positions after ``iterations`` steps.
@@ -98,18 +105,35 @@ class RigidRefinement:
                 rotations = _rotation_matrices(quaternions)
             else:
                 rotations, quaternions = self._fit_rotations(p, quaternions)
-            right = self._right_side(rotations)
-            p[:, :n_free] = self.factor.solve(right[:n_free] - fixed_part).T
+            p[:, :n_free] = self.factor.solve(self._right_side(rotations, fixed_part)).T
         return p[:, :n_free]
 
     def _fit_rotations(self, p, quaternions):
-        """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``,
-        and their ``(4, n)`` quaternions; quaternions: the last step's, to start from, or None."""
+        """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``
+        float64 (C order), and their ``(4, n)`` quaternions; quaternions: the last step's, to start
+        from, or None. Compiled where numba is (``kernels``), in two pieces on the worker threads."""
+        compiled = kernels.rigid_fit()
+        if compiled is None:
+            return self._fit_rotations_numpy(p, quaternions)
+        n = p.shape[1]
+        if quaternions is None:
+            start, steps = np.zeros((4, n)), FIRST_POWER_STEPS
+            start[0] = 1.0
+        else:
+            start, steps = quaternions, POWER_STEPS
+        normals = self._normals(p)
+        rotations, fitted = np.empty((3, 3, n)), np.empty((4, n))
+        inputs = (p, *self._ring, self._spoke_sum, self._normal_term, normals, start, steps)
+        _in_pieces(compiled[0], self._pieces, inputs, (rotations, fitted))
+        return rotations, fitted
+
+    def _fit_rotations_numpy(self, p, quaternions):
+        """``_fit_rotations`` in numpy (the reference, and where numba is missing)."""
         n = p.shape[1]
         # C_i = sum_j w_ij e_ij (p_i - p_j)^T = spoke_sum_i p_i^T - sum_j w_ij e_ij p_j^T
         neighbour_terms = (self._spokes_by_neighbour @ p.T).reshape(3, n, 3)  # [a, i, b]
         covariance = self._spoke_sum[:, None, :] * p[None, :, :] - neighbour_terms.transpose(0, 2, 1)
-        covariance += (self._normal_weight * self._rest_normals)[:, None, :] * self._normals(p)[None, :, :]
+        covariance += self._normal_term[:, None, :] * self._normals(p)[None, :, :]
         horn = _horn_matrix(covariance)
         q = quaternions
         steps = POWER_STEPS
@@ -123,12 +147,25 @@ class RigidRefinement:
             q /= np.sqrt((q * q).sum(axis=0))
         return _rotation_matrices(q), q
 
-    def _right_side(self, rotations):
-        """Return ``b``, ``(n, 3)``: ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij``."""
-        own = np.einsum("abn,bn->an", rotations, self._spoke_sum)  # R_i sum_j w_ij e_ij
-        stacked = np.ascontiguousarray(rotations.transpose(1, 2, 0).reshape(-1, 3))  # row b*n + i: R_i[:, b]
-        theirs = self._spokes_to_vertex @ stacked  # sum_b W_b R[:, b]
-        return 0.5 * (own.T + theirs)
+    def _right_side(self, rotations, fixed_part):
+        """Return the right side of the free vertices' solve, ``(n_f, 3)``: ``b_f - fixed_part``, where
+        ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij`` for the ``(3, 3, n)`` rotations, and fixed_part ``K_fc p_c``."""
+        compiled = kernels.rigid_fit()
+        n_free = len(self.free)
+        if compiled is None:
+            own = np.einsum("abn,bn->an", rotations, self._spoke_sum)  # R_i sum_j w_ij e_ij
+            stacked = np.ascontiguousarray(rotations.transpose(1, 2, 0).reshape(-1, 3))  # row b*n + i: R_i[:, b]
+            theirs = self._spokes_to_vertex @ stacked  # sum_b W_b R[:, b]
+            return (0.5 * (own.T + theirs))[:n_free] - fixed_part
+        right = np.empty((n_free, 3))
+        inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
+        _in_pieces(compiled[1], piece_bounds(n_free, most=2), inputs, (right,))
+        return right
+
+
+def _in_pieces(kernel, bounds, inputs, outputs):
+    """Run ``kernel(*inputs, first, stop, *outputs)`` for the pieces between the ``(p + 1,)`` bounds together."""
+    run_together([partial(kernel, *inputs, a, b, *outputs) for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
 
 
 class _ThreadedNormals:

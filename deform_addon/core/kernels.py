@@ -1,14 +1,18 @@
-"""The detail decode of a move as one compiled loop (numba), where numba is installed.
+"""The hot loops of a move compiled (numba), where numba is installed: the detail decode, and the
+local fit of the rigid steps.
 
 numpy's decode (``details.DetailBlock``) makes about fifty passes over arrays of the block: gathers of
-the face corners, cross products, the normal sums, the tangent frames, the decode. This kernel does
-the same operations in the same order, so its result is the same to the last bit, in one pass over
-the faces and one over the vertices: 3 to 4 times faster at 160k vertices. It releases the interpreter
-lock, so the blocks still decode on the worker threads side by side.
+the face corners, cross products, the normal sums, the tangent frames, the decode. ``_decode_block``
+does the same operations in the same order, so its result is the same to the last bit, in one pass
+over the faces and one over the vertices: 3 to 4 times faster at 160k vertices. The rigid steps'
+local fit (``arap.RigidRefinement``: a covariance, Horn's matrix and a few power iterations per
+vertex, then the right side of the global solve) is two loops over the vertices, ``_fit_rotations_range``
+and ``_rigid_right_side_range``, instead of some forty array passes. Every kernel releases the
+interpreter lock, so pieces of a pass run on the worker threads side by side.
 
 numba is imported on first use, and the compiled code is cached on disk next to this file (the first
 use on a machine compiles it). Without numba, or with the environment variable
-``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` returns None and the numpy code runs.
+``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` and ``rigid_fit()`` return None and the numpy code runs.
 """
 
 import os
@@ -18,71 +22,196 @@ import zlib
 
 import numpy as np
 
-_compiled = []  # [the kernel] once built, [None] where numba cannot be used
+_compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
 _building = threading.Lock()
 _warming = []  # the one warm-up thread, once started
 
 
-def decoder():
-    """Return the compiled ``_decode_block`` kernel, or None where numba cannot be used.
+def _kernels():
+    """Return the compiled kernels by name (``{}`` where numba cannot be used), building them once.
 
-    The first call imports numba and loads (or compiles) the kernel, for each output a move writes
-    (Blender's float32 and float64): 0.25 s, or 1 to 2 s where it is compiled; compiling holds the
+    The first call imports numba and loads (or compiles) them, for each output a move writes
+    (Blender's float32 and float64): 0.3 s, or 2 to 4 s where they are compiled; compiling holds the
     interpreter lock most of that time. Where it fails, the numpy code runs (with one warning, unless
     numba is simply not installed).
     """
     with _building:
         if not _compiled:
-            _compiled.append(None if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
+            _compiled.append({} if os.environ.get("DETAIL_DEFORM_NO_NUMBA") else _build())
     return _compiled[0]
 
 
+def decoder():
+    """Return the compiled ``_decode_block`` kernel, or None where numba cannot be used."""
+    return _kernels().get("decode")
+
+
+def rigid_fit():
+    """Return the compiled ``(_fit_rotations_range, _rigid_right_side_range)``, or None without numba."""
+    kernels = _kernels()
+    return (kernels["fit"], kernels["right"]) if kernels else None
+
+
 def describe():
-    """Return which detail decode runs, in a few words (loading the kernel if it is not yet)."""
-    if decoder() is None:
-        return "detail decode in numpy"
+    """Return which code runs the hot loops, in a few words (loading the kernels if they are not yet)."""
+    if not _kernels():
+        return "detail decode and rigid fit in numpy"
     import numba
 
-    return f"detail decode compiled by numba {numba.__version__}"
+    return f"detail decode and rigid fit compiled by numba {numba.__version__}"
 
 
 def warm_up_in_background():
-    """Load the kernel on a daemon thread, so that the first move need not wait for it.
+    """Load the kernels on a daemon thread, so that the first move need not wait for them.
 
     A bind calls this when it is done: the artist spends that quarter of a second looking at the
     bound mesh instead of on the first move.
     """
     if not _compiled and not _warming:
-        _warming.append(threading.Thread(target=decoder, name="detail_deform_warm_up", daemon=True))
+        _warming.append(threading.Thread(target=_kernels, name="detail_deform_warm_up", daemon=True))
         _warming[0].start()
 
 
 def _build():
-    """Return the kernel, run once on one triangle for each output type; None if that fails."""
+    """Return the kernels by name, each run once on a small input; ``{}`` if that fails."""
     try:
         import numba
     except ImportError:  # not installed
-        return None
+        return {}
     try:
-        # numba names a cache entry after the file and the function, but loading one imports the
-        # module that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.…
-        # in Blender and as deform_addon.… from the command line: each import name gets its own.
-        _decode_block.__qualname__ = f"_decode_block_{zlib.crc32(__name__.encode()):08x}"
-        kernel = numba.njit(nogil=True, cache=True)(_decode_block)
-        positions = np.zeros((3, 3))
-        positions[0, 1] = positions[1, 2] = 1.0
-        corners = [np.array([k], dtype=np.int32) for k in range(3)]
-        incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(0))
-        frame = (0, np.array([1], dtype=np.int32), np.zeros((3, 1)), 0.0)
-        for dtype in (np.float32, np.float64):
-            out = np.zeros((3, 3), dtype=dtype)
-            kernel(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.array([0], dtype=np.int32), out)
-            if not np.isfinite(out).all():
-                raise ArithmeticError("the kernel gave a non-finite position on a plain triangle")
-        return kernel
+        compiled = {}
+        for name, function in (
+            ("decode", _decode_block),
+            ("fit", _fit_rotations_range),
+            ("right", _rigid_right_side_range),
+        ):
+            # numba names a cache entry after the file and the function, but loading one imports the
+            # module that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.…
+            # in Blender and as deform_addon.… from the command line: each import name gets its own.
+            function.__qualname__ = f"{function.__name__}_{zlib.crc32(__name__.encode()):08x}"
+            compiled[name] = numba.njit(nogil=True, cache=True)(function)
+        _try_decode(compiled["decode"])
+        _try_rigid_fit(compiled["fit"], compiled["right"])
+        return compiled
     except Exception as error:  # numba built for another numpy, or unable to compile here
-        warnings.warn(f"Detail Deform decodes details with numpy: numba could not be used ({error}).", stacklevel=2)
-        return None
+        warnings.warn(f"Detail Deform runs its loops in numpy: numba could not be used ({error}).", stacklevel=2)
+        return {}
+
+
+def _try_decode(kernel):
+    """Run the decode on one triangle for each output type; raise if its result is not finite."""
+    positions = np.zeros((3, 3))
+    positions[0, 1] = positions[1, 2] = 1.0
+    corners = [np.array([k], dtype=np.int32) for k in range(3)]
+    incidence = (np.array([0, 1], dtype=np.int32), np.array([0], dtype=np.int32), np.ones(0))
+    frame = (0, np.array([1], dtype=np.int32), np.zeros((3, 1)), 0.0)
+    for dtype in (np.float32, np.float64):
+        out = np.zeros((3, 3), dtype=dtype)
+        kernel(positions, *corners, *incidence, *frame, np.empty((1, 3)), np.array([0], dtype=np.int32), out)
+        if not np.isfinite(out).all():
+            raise ArithmeticError("the kernel gave a non-finite position on a plain triangle")
+
+
+def _try_rigid_fit(fit, right):
+    """Fit the rotation of a vertex with two spokes, and its right side; raise if either is not finite."""
+    ring_start, ring_vertex = np.array([0, 2, 2, 2], dtype=np.int32), np.array([1, 2], dtype=np.int32)
+    spokes = np.array([[-1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])  # s_0 - s_j, weight 1
+    positions = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # the ring turned a quarter
+    spoke_sum, zeros = np.zeros((3, 3)), np.zeros((3, 3))
+    spoke_sum[:, 0] = spokes.sum(axis=1)
+    start = np.zeros((4, 3))
+    start[0] = 1.0
+    rotations, quaternions, right_side = np.zeros((3, 3, 3)), np.zeros((4, 3)), np.zeros((1, 3))
+    fit(positions, ring_start, ring_vertex, spokes, spoke_sum, zeros, zeros, start, 24, 0, 1, rotations, quaternions)
+    right(rotations, ring_start, ring_vertex, spokes, spoke_sum, np.zeros((1, 3)), 0, 1, right_side)
+    if not (np.isfinite(rotations[:, :, 0]).all() and np.isfinite(right_side).all()):
+        raise ArithmeticError("the rigid fit gave a non-finite rotation")
+
+
+def _fit_rotations_range(positions_t, ring_start, ring_vertex, weighted_spokes, spoke_sum, normal_term, normals,
+                         start, steps, first, stop, rotations, quaternions):  # fmt: skip
+    """Fit the rotation R_i of every vertex i in ``first..stop - 1`` (``arap.RigidRefinement._fit_rotations``).
+
+    positions_t: ``(3, n)`` float64 positions p; ring_start ``(n + 1,)``, ring_vertex ``(s,)``: the
+    spokes of vertex i are ``ring_start[i]..ring_start[i + 1] - 1``, spoke k to vertex
+    ``ring_vertex[k]``; weighted_spokes: ``(3, s)`` ``w_ij e_ij``; spoke_sum: ``(3, n)``
+    ``sum_j w_ij e_ij``; normal_term, normals: ``(3, n)`` the weighted rest normals and the unit normals
+    of p; start: ``(4, n)`` unit quaternions to start the ``steps`` power iterations from. Writes
+    ``rotations`` ``(3, 3, n)`` (R[a, b] by vertex) and ``quaternions`` ``(4, n)``, the same operations
+    in the same order as the numpy code.
+    """
+    p = positions_t
+    for i in range(first, stop):
+        s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+        for k in range(ring_start[i], ring_start[i + 1]):
+            j = ring_vertex[k]
+            ex, ey, ez = weighted_spokes[0, k], weighted_spokes[1, k], weighted_spokes[2, k]
+            px, py, pz = p[0, j], p[1, j], p[2, j]
+            s00 += ex * px
+            s01 += ex * py
+            s02 += ex * pz
+            s10 += ey * px
+            s11 += ey * py
+            s12 += ey * pz
+            s20 += ez * px
+            s21 += ez * py
+            s22 += ez * pz
+        ax, ay, az = spoke_sum[0, i], spoke_sum[1, i], spoke_sum[2, i]
+        px, py, pz = p[0, i], p[1, i], p[2, i]
+        gx, gy, gz = normal_term[0, i], normal_term[1, i], normal_term[2, i]
+        mx, my, mz = normals[0, i], normals[1, i], normals[2, i]
+        sxx, sxy, sxz = ax * px - s00 + gx * mx, ax * py - s01 + gx * my, ax * pz - s02 + gx * mz
+        syx, syy, syz = ay * px - s10 + gy * mx, ay * py - s11 + gy * my, ay * pz - s12 + gy * mz
+        szx, szy, szz = az * px - s20 + gz * mx, az * py - s21 + gz * my, az * pz - s22 + gz * mz
+        h00, h11, h22, h33 = sxx + syy + szz, sxx - syy - szz, -sxx + syy - szz, -sxx - syy + szz
+        h01, h02, h03 = syz - szy, szx - sxz, sxy - syx
+        h12, h13, h23 = sxy + syx, szx + sxz, syz + szy
+        squares = sxx * sxx + sxy * sxy + sxz * sxz + syx * syx + syy * syy + syz * syz
+        shift = np.sqrt(squares + szx * szx + szy * szy + szz * szz) * np.sqrt(3.0)
+        w, x, y, z = start[0, i], start[1, i], start[2, i], start[3, i]
+        for _ in range(steps):
+            w, x, y, z = (
+                h00 * w + h01 * x + h02 * y + h03 * z + shift * w,
+                h01 * w + h11 * x + h12 * y + h13 * z + shift * x,
+                h02 * w + h12 * x + h22 * y + h23 * z + shift * y,
+                h03 * w + h13 * x + h23 * y + h33 * z + shift * z,
+            )
+            length = np.sqrt(w * w + x * x + y * y + z * z)
+            w, x, y, z = w / length, x / length, y / length, z / length
+        quaternions[0, i], quaternions[1, i], quaternions[2, i], quaternions[3, i] = w, x, y, z
+        rotations[0, 0, i] = 1 - 2 * (y * y + z * z)
+        rotations[0, 1, i] = 2 * (x * y - w * z)
+        rotations[0, 2, i] = 2 * (x * z + w * y)
+        rotations[1, 0, i] = 2 * (x * y + w * z)
+        rotations[1, 1, i] = 1 - 2 * (x * x + z * z)
+        rotations[1, 2, i] = 2 * (y * z - w * x)
+        rotations[2, 0, i] = 2 * (x * z - w * y)
+        rotations[2, 1, i] = 2 * (y * z + w * x)
+        rotations[2, 2, i] = 1 - 2 * (x * x + y * y)
+
+
+def _rigid_right_side_range(rotations, ring_start, ring_vertex, weighted_spokes, spoke_sum, fixed_part, first,
+                            stop, out):  # fmt: skip
+    """Write ``b_i - fixed_part[i]`` into ``out[i]`` for i in ``first..stop - 1``, where
+    ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij`` (``arap.RigidRefinement._right_side``).
+
+    rotations: ``(3, 3, n)``; the ring arrays and spoke_sum as for ``_fit_rotations_range``;
+    fixed_part, out: ``(n_f, 3)``, the free vertices being the first n_f. The sum over the ring is
+    taken spoke by spoke (scipy's is axis by axis), so the result may differ from numpy's in the last bits.
+    """
+    r = rotations
+    for i in range(first, stop):
+        t0 = t1 = t2 = 0.0  # sum_j w_ij R_j e_ij, by axis
+        for k in range(ring_start[i], ring_start[i + 1]):
+            j = ring_vertex[k]
+            ex, ey, ez = weighted_spokes[0, k], weighted_spokes[1, k], weighted_spokes[2, k]
+            t0 += r[0, 0, j] * ex + r[0, 1, j] * ey + r[0, 2, j] * ez
+            t1 += r[1, 0, j] * ex + r[1, 1, j] * ey + r[1, 2, j] * ez
+            t2 += r[2, 0, j] * ex + r[2, 1, j] * ey + r[2, 2, j] * ez
+        sx, sy, sz = spoke_sum[0, i], spoke_sum[1, i], spoke_sum[2, i]
+        out[i, 0] = 0.5 * ((r[0, 0, i] * sx + r[0, 1, i] * sy + r[0, 2, i] * sz) + t0) - fixed_part[i, 0]
+        out[i, 1] = 0.5 * ((r[1, 0, i] * sx + r[1, 1, i] * sy + r[1, 2, i] * sz) + t1) - fixed_part[i, 1]
+        out[i, 2] = 0.5 * ((r[2, 0, i] * sx + r[2, 1, i] * sy + r[2, 2, i] * sz) + t2) - fixed_part[i, 2]
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,
