@@ -64,12 +64,10 @@ class RigidRefinement:
         weighted_spokes = w * spokes
         #: The one-ring as the compiled fit reads it: spoke starts, neighbours, ``w_ij e_ij`` (3, e).
         self._ring = (ring_start, j.astype(np.int32), weighted_spokes)
-        # W_a: (i, j) -> w_ij e_ij[a]; stacked so that one product gives all nine covariance entries.
-        by_axis = [sp.csr_matrix((weighted_spokes[a], (i, j)), shape=(n, n)) for a in range(3)]
-        self._spokes_by_neighbour = sp.vstack(by_axis).tocsr()  # (3n, n)
-        self._spokes_to_vertex = sp.hstack(by_axis).tocsr()  # (n, 3n)
+        self._ring_rows = i
+        self._spoke_matrices = None  # the numpy code's, built on its first use
         #: sum_j w_ij e_ij at each vertex, (3, n)
-        self._spoke_sum = np.stack([np.asarray(m.sum(axis=1)).ravel() for m in by_axis])
+        self._spoke_sum = np.stack([np.bincount(i, weights=weighted_spokes[a], minlength=n) for a in range(3)])
         # The one-ring spokes of a surface are nearly coplanar, so their covariance has a near-zero
         # singular value and the rotation about the normal is ill-posed. The normal, weighted like a
         # spoke of the ring's size, makes the fit full rank (rest normal -> deformed normal).
@@ -85,6 +83,17 @@ class RigidRefinement:
         )
         self._normal_term = normal_weight * self._rest_normals  # (3, n)
         self._pieces = piece_bounds(n, most=2)
+
+    def _numpy_spoke_matrices(self):
+        """Return the numpy code's ``(3n, n)`` and ``(n, 3n)`` stacks of ``W_a: (i, j) -> w_ij e_ij[a]``
+        (so that one product gives all nine covariance entries), built once (0.25 s at 160k vertices)."""
+        if self._spoke_matrices is None:
+            n = len(self._spoke_sum[0])
+            _ring_start, neighbours, weighted_spokes = self._ring
+            spokes = (self._ring_rows, neighbours)
+            by_axis = [sp.csr_matrix((weighted_spokes[a], spokes), shape=(n, n)) for a in range(3)]
+            self._spoke_matrices = (sp.vstack(by_axis).tocsr(), sp.hstack(by_axis).tocsr())
+        return self._spoke_matrices
 
     def refine(self, free_t, fixed_t, iterations, start_free=None, start_fixed=None):
         """Return the ``(3, n_f)`` free positions after ``iterations`` steps.
@@ -131,7 +140,7 @@ class RigidRefinement:
         """``_fit_rotations`` in numpy (the reference, and where numba is missing)."""
         n = p.shape[1]
         # C_i = sum_j w_ij e_ij (p_i - p_j)^T = spoke_sum_i p_i^T - sum_j w_ij e_ij p_j^T
-        neighbour_terms = (self._spokes_by_neighbour @ p.T).reshape(3, n, 3)  # [a, i, b]
+        neighbour_terms = (self._numpy_spoke_matrices()[0] @ p.T).reshape(3, n, 3)  # [a, i, b]
         covariance = self._spoke_sum[:, None, :] * p[None, :, :] - neighbour_terms.transpose(0, 2, 1)
         covariance += self._normal_term[:, None, :] * self._normals(p)[None, :, :]
         horn = _horn_matrix(covariance)
@@ -155,7 +164,7 @@ class RigidRefinement:
         if compiled is None:
             own = np.einsum("abn,bn->an", rotations, self._spoke_sum)  # R_i sum_j w_ij e_ij
             stacked = np.ascontiguousarray(rotations.transpose(1, 2, 0).reshape(-1, 3))  # row b*n + i: R_i[:, b]
-            theirs = self._spokes_to_vertex @ stacked  # sum_b W_b R[:, b]
+            theirs = self._numpy_spoke_matrices()[1] @ stacked  # sum_b W_b R[:, b]
             return (0.5 * (own.T + theirs))[:n_free] - fixed_part
         right = np.empty((n_free, 3))
         inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
