@@ -48,6 +48,19 @@ def test_the_compiled_rigid_move_equals_the_numpy_rigid_move(name, monkeypatch):
     np.testing.assert_allclose(smooth_compiled, smooth_numpy, rtol=0, atol=1e-10 * scale)
 
 
+def test_the_compiled_normals_of_the_rigid_steps_equal_numpys():
+    """``_normals_block`` is ``VertexNormals`` of a block of columns, zero-area faces included."""
+    vertices, triangles, _ids, _transforms = survey("cactus")
+    positions_t = np.ascontiguousarray(vertices.T, dtype=np.float64)
+    positions_t[:, triangles[0]] = positions_t[:, [triangles[0][0]]]  # one face with no area
+    columns = np.arange(len(vertices) // 3, len(vertices))
+    operator = VertexNormals(triangles, columns, len(vertices))
+    out = np.full(positions_t.shape, np.nan)
+    kernels.rigid_fit()[0](positions_t, *operator.compiled_inputs(), columns[0], out)
+    np.testing.assert_array_equal(out[:, columns], operator(positions_t))
+    assert np.isnan(out[:, : columns[0]]).all()  # only the block's columns are written
+
+
 def _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below):
     """numpy's decode of the frames at ``vertices`` towards ``ends`` (as ``details.DetailBlock``)."""
     n = VertexNormals(triangles, vertices, positions_t.shape[1])(positions_t)

@@ -133,7 +133,7 @@ class RigidRefinement:
         normals = self._normals(p)
         rotations, fitted = np.empty((3, 3, n)), np.empty((4, n))
         inputs = (p, *self._ring, self._spoke_sum, self._normal_term, normals, start, steps)
-        _in_pieces(compiled[0], self._pieces, inputs, (rotations, fitted))
+        _in_pieces(compiled[1], self._pieces, inputs, (rotations, fitted))
         return rotations, fitted
 
     def _fit_rotations_numpy(self, p, quaternions):
@@ -168,7 +168,7 @@ class RigidRefinement:
             return (0.5 * (own.T + theirs))[:n_free] - fixed_part
         right = np.empty((n_free, 3))
         inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
-        _in_pieces(compiled[1], piece_bounds(n_free, most=2), inputs, (right,))
+        _in_pieces(compiled[2], piece_bounds(n_free, most=2), inputs, (right,))
         return right
 
 
@@ -188,8 +188,14 @@ class _ThreadedNormals:
         ]
 
     def __call__(self, positions_t):
-        """Return the ``(3, n)`` unit normals for positions stored by axis, ``(3, n)``."""
+        """Return the ``(3, n)`` unit normals for positions stored by axis, ``(3, n)`` float64 (C order)."""
         normals = np.empty(positions_t.shape)
+        compiled = kernels.rigid_fit()
+        if compiled is not None:
+            kernel = compiled[0]
+            blocks = self._blocks
+            run_together([partial(kernel, positions_t, *op.compiled_inputs(), r.start, normals) for r, op in blocks])
+            return normals
 
         def fill(block):
             rows, operator = block

@@ -61,15 +61,10 @@ class DetailBlock:
         Indices go as int32 (the kernel is bound by memory traffic: 45 MB a move at 160k vertices).
         """
         if self._kernel_inputs is None:
-            *corners, face_start, faces, face_weights = self.normals.face_incidence()
-            index = np.int32 if self.normals.n_vertices < 2**31 else np.int64
-            corners = [corner.astype(index) for corner in corners]
-            if (face_weights == 1.0).all():  # no face repeats a corner: nothing to weigh
-                face_weights = face_weights[:0]
+            *normal_inputs, face_normals = self.normals.compiled_inputs()
+            index = normal_inputs[0].dtype
             frame = (self.rows.start, self.neighbours.astype(index), self.coefficients, self.lost_below)
-            face_normals = np.empty((len(corners[0]), 3))  # scratch
-            rows = self.vertices.astype(index)
-            self._kernel_inputs = (*corners, face_start, faces, face_weights, *frame, face_normals, rows)
+            self._kernel_inputs = (*normal_inputs, *frame, face_normals, self.vertices.astype(index))
         return self._kernel_inputs
 
 

@@ -47,9 +47,10 @@ def decoder():
 
 
 def rigid_fit():
-    """Return the compiled ``(_fit_rotations_range, _rigid_right_side_range)``, or None without numba."""
+    """Return the compiled ``(_normals_block, _fit_rotations_range, _rigid_right_side_range)`` of the
+    rigid steps' local fit, or None where numba cannot be used."""
     kernels = _kernels()
-    return (kernels["fit"], kernels["right"]) if kernels else None
+    return (kernels["normals"], kernels["fit"], kernels["right"]) if kernels else None
 
 
 def describe():
@@ -79,19 +80,23 @@ def _build():
     except ImportError:  # not installed
         return {}
     try:
-        compiled = {}
-        for name, function in (
-            ("decode", _decode_block),
-            ("fit", _fit_rotations_range),
-            ("right", _rigid_right_side_range),
-        ):
+        def jit(function):
             # numba names a cache entry after the file and the function, but loading one imports the
             # module that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.…
             # in Blender and as deform_addon.… from the command line: each import name gets its own.
             function.__qualname__ = f"{function.__name__}_{zlib.crc32(__name__.encode()):08x}"
-            compiled[name] = numba.njit(nogil=True, cache=True)(function)
+            return numba.njit(nogil=True, cache=True)(function)
+
+        global _face_normals, _unit_normal  # compiled before the kernels that call them are
+        _face_normals, _unit_normal = jit(_face_normals_loop), jit(_unit_normal_sum)
+        compiled = {
+            "decode": jit(_decode_block),
+            "normals": jit(_normals_block),
+            "fit": jit(_fit_rotations_range),
+            "right": jit(_rigid_right_side_range),
+        }
         _try_decode(compiled["decode"])
-        _try_rigid_fit(compiled["fit"], compiled["right"])
+        _try_rigid_fit(compiled["normals"], compiled["fit"], compiled["right"])
         return compiled
     except Exception as error:  # numba built for another numpy, or unable to compile here
         warnings.warn(f"Detail Deform runs its loops in numpy: numba could not be used ({error}).", stacklevel=2)
@@ -112,19 +117,26 @@ def _try_decode(kernel):
             raise ArithmeticError("the kernel gave a non-finite position on a plain triangle")
 
 
-def _try_rigid_fit(fit, right):
-    """Fit the rotation of a vertex with two spokes, and its right side; raise if either is not finite."""
+def _try_rigid_fit(normals, fit, right):
+    """Fit the rotation of a vertex with two spokes (its one face's normal too), and its right side;
+    raise if any result is not finite."""
     ring_start, ring_vertex = np.array([0, 2, 2, 2], dtype=np.int32), np.array([1, 2], dtype=np.int32)
     spokes = np.array([[-1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])  # s_0 - s_j, weight 1
     positions = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # the ring turned a quarter
+    corners = [np.array([k], dtype=np.int32) for k in range(3)]
+    face_start, faces = np.array([0, 1, 2, 3], dtype=np.int32), np.zeros(3, dtype=np.int32)
+    unit_normals = np.zeros((3, 3))
+    normals(positions, *corners, face_start, faces, np.ones(0), np.empty((1, 3)), 0, unit_normals)
     spoke_sum, zeros = np.zeros((3, 3)), np.zeros((3, 3))
     spoke_sum[:, 0] = spokes.sum(axis=1)
     start = np.zeros((4, 3))
     start[0] = 1.0
     rotations, quaternions, right_side = np.zeros((3, 3, 3)), np.zeros((4, 3)), np.zeros((1, 3))
-    fit(positions, ring_start, ring_vertex, spokes, spoke_sum, zeros, zeros, start, 24, 0, 1, rotations, quaternions)
+    fit(positions, ring_start, ring_vertex, spokes, spoke_sum, zeros, unit_normals, start, 24, 0, 1, rotations,
+        quaternions)  # fmt: skip
     right(rotations, ring_start, ring_vertex, spokes, spoke_sum, np.zeros((1, 3)), 0, 1, right_side)
-    if not (np.isfinite(rotations[:, :, 0]).all() and np.isfinite(right_side).all()):
+    results = (unit_normals, rotations[:, :, 0], right_side)
+    if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
 
 
@@ -227,27 +239,10 @@ def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, 
     ``(3, k)`` the details along x, y, n; lost_below: as in ``frames.tangent_frames``; face_normals:
     ``(m, 3)`` scratch; rows: ``(k,)`` the vertices' rows of ``out``.
     """
+    _face_normals(positions_t, corner_a, corner_b, corner_c, face_normals)
     p = positions_t
-    for f in range(corner_a.shape[0]):
-        a, b, c = corner_a[f], corner_b[f], corner_c[f]
-        ux, uy, uz = p[0, b] - p[0, a], p[1, b] - p[1, a], p[2, b] - p[2, a]
-        vx, vy, vz = p[0, c] - p[0, a], p[1, c] - p[1, a], p[2, c] - p[2, a]
-        face_normals[f, 0] = uy * vz - uz * vy
-        face_normals[f, 1] = uz * vx - ux * vz
-        face_normals[f, 2] = ux * vy - uy * vx
-    weighted = face_weights.shape[0] > 0
     for r in range(rows.shape[0]):
-        nx = ny = nz = 0.0
-        for s in range(face_start[r], face_start[r + 1]):
-            w = face_weights[s] if weighted else 1.0
-            nx += w * face_normals[faces[s], 0]
-            ny += w * face_normals[faces[s], 1]
-            nz += w * face_normals[faces[s], 2]
-        length = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if length > 1e-300:  # as normals.normalized, with its fallback (0, 0, 1)
-            nx, ny, nz = nx / length, ny / length, nz / length
-        else:
-            nx, ny, nz = 0.0, 0.0, 1.0
+        nx, ny, nz = _unit_normal(face_start, faces, face_weights, face_normals, r)
         o, e = first_column + r, end[r]
         ox, oy, oz = p[0, o], p[1, o], p[2, o]
         tx, ty, tz = p[0, e] - ox, p[1, e] - oy, p[2, e] - oz
@@ -275,3 +270,51 @@ def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, 
         out[row, 0] = (c0 * tx + c1 * yx + c2 * nx) + ox
         out[row, 1] = (c0 * ty + c1 * yy + c2 * ny) + oy
         out[row, 2] = (c0 * tz + c1 * yz + c2 * nz) + oz
+
+
+def _face_normals_loop(positions_t, corner_a, corner_b, corner_c, face_normals):
+    """Write the cross products ``(b - a) x (c - a)`` of the m faces into ``face_normals``, ``(m, 3)``.
+
+    positions_t: ``(3, n)`` float64; corner_a, corner_b, corner_c: ``(m,)`` the corners' columns.
+    """
+    p = positions_t
+    for f in range(corner_a.shape[0]):
+        a, b, c = corner_a[f], corner_b[f], corner_c[f]
+        ux, uy, uz = p[0, b] - p[0, a], p[1, b] - p[1, a], p[2, b] - p[2, a]
+        vx, vy, vz = p[0, c] - p[0, a], p[1, c] - p[1, a], p[2, c] - p[2, a]
+        face_normals[f, 0] = uy * vz - uz * vy
+        face_normals[f, 1] = uz * vx - ux * vz
+        face_normals[f, 2] = ux * vy - uy * vx
+
+
+def _unit_normal_sum(face_start, faces, face_weights, face_normals, r):
+    """Return the unit normal ``(nx, ny, nz)`` of vertex r: its faces' normals summed in their order,
+    each times its weight (all 1 when face_weights is empty), normalised; ``(0, 0, 1)`` where the sum
+    is zero (as ``normals.normalized``)."""
+    weighted = face_weights.shape[0] > 0
+    nx = ny = nz = 0.0
+    for s in range(face_start[r], face_start[r + 1]):
+        w = face_weights[s] if weighted else 1.0
+        nx += w * face_normals[faces[s], 0]
+        ny += w * face_normals[faces[s], 1]
+        nz += w * face_normals[faces[s], 2]
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if length > 1e-300:
+        return nx / length, ny / length, nz / length
+    return 0.0, 0.0, 1.0
+
+
+def _normals_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, face_normals,
+                   first_column, out):  # fmt: skip
+    """Write the unit normals of k vertices into columns ``first_column..first_column + k - 1`` of
+    ``out``, ``(3, n)`` (``VertexNormals`` of a block: the arguments as for ``_decode_block``)."""
+    _face_normals(positions_t, corner_a, corner_b, corner_c, face_normals)
+    for r in range(face_start.shape[0] - 1):
+        out[0, first_column + r], out[1, first_column + r], out[2, first_column + r] = _unit_normal(
+            face_start, faces, face_weights, face_normals, r
+        )
+
+
+# What the kernels call: these plain functions, until ``_build`` puts their compiled versions here.
+_face_normals = _face_normals_loop
+_unit_normal = _unit_normal_sum

@@ -34,11 +34,13 @@ class VertexNormals:
             (np.ones(int(keep.sum())), (face_of_corner[keep], corner_rows[keep])),
             shape=(len(corners), len(vertices)),
         ).T.tocsr()
+        self._compiled_inputs = None
 
     def relabelled(self, column_of):
         """Return this operator for positions whose vertex i is stored in column ``column_of[i]``."""
         other = copy.copy(self)
         other._corners = [np.ascontiguousarray(column_of[corner]) for corner in self._corners]
+        other._compiled_inputs = None
         return other
 
     def face_incidence(self):
@@ -47,6 +49,19 @@ class VertexNormals:
         faces summed into each of the k normals."""
         incidence = self._incidence_t
         return (*self._corners, incidence.indptr, incidence.indices, incidence.data)
+
+    def compiled_inputs(self):
+        """Return what the compiled loops (``kernels``) read of this operator, built once: the
+        ``face_incidence`` arrays, the corners as int32 (the loops are bound by memory traffic) and the
+        weights empty where all are 1, then an ``(m, 3)`` float64 scratch for the face normals."""
+        if self._compiled_inputs is None:
+            *corners, face_start, faces, face_weights = self.face_incidence()
+            index = np.int32 if self.n_vertices < 2**31 else np.int64
+            corners = [corner.astype(index) for corner in corners]
+            if (face_weights == 1.0).all():  # no face repeats a corner: nothing to weigh
+                face_weights = face_weights[:0]
+            self._compiled_inputs = (*corners, face_start, faces, face_weights, np.empty((len(corners[0]), 3)))
+        return self._compiled_inputs
 
     def __call__(self, positions_t):
         """Return the ``(3, k)`` unit normals for positions stored by axis, ``(3, n)``."""
