@@ -153,6 +153,32 @@ def test_face_change_refuses_update_and_reset_still_restores(empty_scene):
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # the new mesh binds
 
 
+def test_an_edge_turned_in_place_refuses_update(empty_scene):
+    """Turning an edge keeps every count, so only the comparison of every face corner sees it."""
+    import bmesh  # importable only once bpy is
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    moved = positions(ob)
+    assert not np.allclose(moved, vertices, atol=1e-3)
+    counts = (len(ob.data.vertices), len(ob.data.polygons), len(ob.data.loops))
+    edit = bmesh.new()
+    edit.from_mesh(ob.data)
+    inner = [edge for edge in edit.edges if len(edge.link_faces) == 2]
+    bmesh.ops.rotate_edges(edit, edges=[inner[len(inner) // 2]], use_ccw=True)
+    edit.to_mesh(ob.data)
+    edit.free()
+    assert (len(ob.data.vertices), len(ob.data.polygons), len(ob.data.loops)) == counts
+    empty.location.z += 0.2
+    bpy.context.view_layer.update()
+    with pytest.raises(RuntimeError, match="faces of Grid changed since it was bound"):
+        bpy.ops.object.detail_deform_update()
+    np.testing.assert_array_equal(positions(ob), moved)  # nothing was written
+
+
 def test_edit_mode_refuses_bind_and_update(empty_scene):
     ob, _empty, _vertices = two_handle_grid()
     bpy.ops.object.mode_set(mode="EDIT")
