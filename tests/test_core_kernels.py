@@ -56,7 +56,7 @@ def test_the_compiled_normals_of_the_rigid_steps_equal_numpys():
     columns = np.arange(len(vertices) // 3, len(vertices))
     operator = VertexNormals(triangles, columns, len(vertices))
     out = np.full(positions_t.shape, np.nan)
-    kernels.rigid_fit()[0](positions_t, *operator.compiled_inputs(), columns[0], out)
+    kernels.rigid_fit().normals(positions_t, *operator.compiled_inputs(), columns[0], out)
     np.testing.assert_array_equal(out[:, columns], operator(positions_t))
     assert np.isnan(out[:, : columns[0]]).all()  # only the block's columns are written
 

@@ -11,8 +11,9 @@ The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of
 step's quaternion (rotations change little from step to step). The one-ring's spokes of a surface
 are nearly coplanar, so the vertex normal joins them as one more spoke, which makes the fit full
 rank. The first step can be given its rotations instead (the deformer blends the handles' rotations),
-so that a start that pinched (a linear twist) is not fitted. All of it runs on ``(k, n)`` arrays:
-two sparse products, a dozen array passes and one triangular solve per step.
+so that a start that pinched (a linear twist) is not fitted. Where numba is installed the local fit
+(normals, covariances, rotations, right side) runs as compiled loops over the vertices (``kernels``);
+the numpy code, on ``(k, n)`` arrays, is the reference. Each step ends in one triangular solve.
 """
 
 from functools import partial
@@ -133,7 +134,7 @@ class RigidRefinement:
         normals = self._normals(p)
         rotations, fitted = np.empty((3, 3, n)), np.empty((4, n))
         inputs = (p, *self._ring, self._spoke_sum, self._normal_term, normals, start, steps)
-        _in_pieces(compiled[1], self._pieces, inputs, (rotations, fitted))
+        _in_pieces(compiled.fit, self._pieces, inputs, (rotations, fitted))
         return rotations, fitted
 
     def _fit_rotations_numpy(self, p, quaternions):
@@ -168,7 +169,7 @@ class RigidRefinement:
             return (0.5 * (own.T + theirs))[:n_free] - fixed_part
         right = np.empty((n_free, 3))
         inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
-        _in_pieces(compiled[2], piece_bounds(n_free, most=2), inputs, (right,))
+        _in_pieces(compiled.right_side, piece_bounds(n_free, most=2), inputs, (right,))
         return right
 
 
@@ -192,8 +193,7 @@ class _ThreadedNormals:
         normals = np.empty(positions_t.shape)
         compiled = kernels.rigid_fit()
         if compiled is not None:
-            kernel = compiled[0]
-            blocks = self._blocks
+            kernel, blocks = compiled.normals, self._blocks
             run_together([partial(kernel, positions_t, *op.compiled_inputs(), r.start, normals) for r, op in blocks])
             return normals
 

@@ -19,8 +19,19 @@ import os
 import threading
 import warnings
 import zlib
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
+
+
+class RigidKernels(NamedTuple):
+    """The compiled loops of a rigid step: ``_normals_block``, ``_fit_rotations_range``, ``_rigid_right_side_range``."""
+
+    normals: Callable
+    fit: Callable
+    right_side: Callable
+
 
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
 _building = threading.Lock()
@@ -47,10 +58,9 @@ def decoder():
 
 
 def rigid_fit():
-    """Return the compiled ``(_normals_block, _fit_rotations_range, _rigid_right_side_range)`` of the
-    rigid steps' local fit, or None where numba cannot be used."""
+    """Return the ``RigidKernels`` of the rigid steps' local fit, or None where numba cannot be used."""
     kernels = _kernels()
-    return (kernels["normals"], kernels["fit"], kernels["right"]) if kernels else None
+    return RigidKernels(kernels["normals"], kernels["fit"], kernels["right"]) if kernels else None
 
 
 def describe():
