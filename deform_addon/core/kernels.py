@@ -5,10 +5,12 @@ numpy's decode (``details.DetailBlock``) makes about fifty passes over arrays of
 the face corners, cross products, the normal sums, the tangent frames, the decode. ``_decode_block``
 does the same operations in the same order, so its result is the same to the last bit, in one pass
 over the faces and one over the vertices: 3 to 4 times faster at 160k vertices. The rigid steps'
-local fit (``arap.RigidRefinement``: a covariance, Horn's matrix and a few power iterations per
-vertex, then the right side of the global solve) is two loops over the vertices, ``_fit_rotations_range``
-and ``_rigid_right_side_range``, instead of some forty array passes. Every kernel releases the
-interpreter lock, so pieces of a pass run on the worker threads side by side.
+local fit (``arap.RigidRefinement``: the vertex normals, a covariance, Horn's matrix and a few power
+iterations per vertex, then the right side of the global solve) is three loops over the vertices,
+``_normals_block``, ``_fit_rotations_range`` and ``_rigid_right_side_range``, instead of some forty
+array passes. The decode and ``_normals_block`` share the normals' two loops (``_face_normals``,
+``_unit_normal``). Every kernel releases the interpreter lock, so pieces of a pass run on the worker
+threads side by side.
 
 numba is imported on first use, and the compiled code is cached on disk next to this file (the first
 use on a machine compiles it). Without numba, or with the environment variable
