@@ -161,6 +161,22 @@ def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+def test_a_factor_made_with_a_diagonal_goes_back_to_its_matrix_exactly(backend):
+    """The bind factors ``A_ff + M/L^4`` first and then ``A_ff`` itself, on the same analysis."""
+    vertices, triangles = read_mesh(COURSE / "bar.off")
+    energy = mesh_operators(vertices, triangles).energy
+    free = np.arange(20, len(vertices))
+    matrix = energy[free][:, free].tocsc()
+    diagonal = np.linspace(1.0, 2.0, len(free)) * abs(matrix.diagonal()).mean()
+    right = np.random.default_rng(4).normal(size=(len(free), 3))
+    factor = SparseCholesky(matrix, backend=backend, diagonal=diagonal)
+    expected = spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
+    np.testing.assert_allclose(factor.solve(right), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    factor.refactor_with_diagonal()
+    np.testing.assert_array_equal(factor.solve(right), SparseCholesky(matrix, backend=backend).solve(right))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
     """cvxopt raises ArithmeticError and cholespy ValueError; both become the same ValueError."""
     with pytest.raises(ValueError, match="not positive definite"):
