@@ -44,7 +44,7 @@ def _kernels():
     """Return the compiled kernels by name (``{}`` where numba cannot be used), building them once.
 
     The first call imports numba and loads (or compiles) them, for each output a move writes
-    (Blender's float32 and float64): 0.3 s, or 2 to 4 s where they are compiled; compiling holds the
+    (Blender's float32 and float64): 0.3 s, or about 2 s where they are compiled; compiling holds the
     interpreter lock most of that time. Where it fails, the numpy code runs (with one warning, unless
     numba is simply not installed).
     """
