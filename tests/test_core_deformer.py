@@ -146,31 +146,30 @@ def test_every_kind_of_right_side_gives_the_same_solution(bar, backend):
         assert x.shape == b.shape and x.dtype == np.float64
         np.testing.assert_allclose(x, one_by_one, rtol=0, atol=1e-12 * np.abs(one_by_one).max())
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
+def _bar_system_with_a_diagonal():
+    """Return ``(A_ff, diagonal, right sides, the solution for A_ff + diag(diagonal))`` on the course's bar."""
     vertices, triangles = read_mesh(COURSE / "bar.off")
     energy = mesh_operators(vertices, triangles).energy
     free = np.arange(20, len(vertices))
     matrix = energy[free][:, free].tocsc()
     diagonal = np.linspace(1.0, 2.0, len(free)) * abs(matrix.diagonal()).mean()
     right = np.random.default_rng(3).normal(size=(len(free), 3))
+    return matrix, diagonal, right, spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_factor_refactored_with_a_diagonal_solves_the_sum(backend):
+    matrix, diagonal, right, expected = _bar_system_with_a_diagonal()
     factor = SparseCholesky(matrix, backend=backend)
     factor.refactor_with_diagonal(diagonal)
-    expected = spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
     np.testing.assert_allclose(factor.solve(right), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_factor_made_with_a_diagonal_goes_back_to_its_matrix_exactly(backend):
     """The bind factors ``A_ff + M/L^4`` first and then ``A_ff`` itself, on the same analysis."""
-    vertices, triangles = read_mesh(COURSE / "bar.off")
-    energy = mesh_operators(vertices, triangles).energy
-    free = np.arange(20, len(vertices))
-    matrix = energy[free][:, free].tocsc()
-    diagonal = np.linspace(1.0, 2.0, len(free)) * abs(matrix.diagonal()).mean()
-    right = np.random.default_rng(4).normal(size=(len(free), 3))
+    matrix, diagonal, right, expected = _bar_system_with_a_diagonal()
     factor = SparseCholesky(matrix, backend=backend, diagonal=diagonal)
-    expected = spla.spsolve((matrix + sp.diags(diagonal)).tocsc(), right)
     np.testing.assert_allclose(factor.solve(right), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
     factor.refactor_with_diagonal()
     np.testing.assert_array_equal(factor.solve(right), SparseCholesky(matrix, backend=backend).solve(right))
