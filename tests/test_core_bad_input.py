@@ -140,6 +140,20 @@ def test_a_numerically_singular_system_is_regularised_with_a_warning():
     assert np.isfinite(x).all() and "regularised" in warnings[0]
 
 
+def test_going_back_from_a_pulled_factor_to_a_singular_system_regularises_it_with_a_warning():
+    """The bind factors ``A_ff + pull`` (positive definite) first; ``A_ff`` alone may not be."""
+    import scipy.sparse as sp
+
+    from deform_addon.core.deformer import _back_to_own_matrix, _factor_with_fallback
+
+    warnings = []
+    singular = sp.csc_matrix(np.array([[1.0, 0.0], [1.0, 1.0]]))  # the lower triangle of [[1, 1], [1, 1]]
+    pulled = _factor_with_fallback(singular.copy(), warnings, lower=True, diagonal=np.ones(2))
+    assert not warnings
+    back = _back_to_own_matrix(pulled, singular.copy, warnings)
+    assert np.isfinite(back.solve(np.array([1.0, 1.0]))).all() and "regularised" in warnings[0]
+
+
 def test_an_out_array_of_another_layout_or_type_gets_the_same_result(woody):
     """A float32 (Blender's), Fortran-ordered or float16 ``out`` holds the float64 result, rounded to it."""
     vertices, triangles, ids = woody

@@ -170,7 +170,7 @@ class Deformer:
             self.timings["factor"] = time.perf_counter() - factor_started
             if pull is not None:
                 smooth_free_t = smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
-                factor = _refactored(factor, None, lambda: self._system(free_c), warnings)
+                factor = _back_to_own_matrix(factor, lambda: self._system(free_c), warnings)
                 self.timings["detail size"] = time.perf_counter() - factor_started - self.timings["factor"]
             if progress:
                 progress(0.1)
@@ -434,18 +434,17 @@ def _factor_with_fallback(matrix, warnings, backend=None, lower=False, diagonal=
         return SparseCholesky(shifted, backend, diagonal=diagonal)
 
 
-def _refactored(factor, diagonal, matrix, warnings):
-    """Return ``factor`` (of ``_factor_with_fallback``) refactored for its own matrix plus ``diag(diagonal)``.
+def _back_to_own_matrix(factor, matrix, warnings):
+    """Return ``factor`` (made with a diagonal by ``_factor_with_fallback``) refactored for its own matrix.
 
-    It keeps the symbolic analysis (see ``SparseCholesky.refactor_with_diagonal``); if the sum is not
-    positive definite, ``matrix()`` (the matrix alone, as a lower triangle) is factored anew with the
-    fallback.
+    It keeps the symbolic analysis (see ``SparseCholesky.refactor_with_diagonal``); if the matrix alone
+    is not positive definite, ``matrix()`` (as a lower triangle) is factored anew with the fallback.
     """
     try:
-        factor.refactor_with_diagonal(diagonal)
+        factor.refactor_with_diagonal()
         return factor
     except ValueError:
-        return _factor_with_fallback(matrix(), warnings, lower=True, diagonal=diagonal)
+        return _factor_with_fallback(matrix(), warnings, lower=True)
 
 
 def _frozen_rows(positions_t):
