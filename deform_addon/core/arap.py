@@ -83,7 +83,8 @@ class RigidRefinement:
             / 2
         )
         self._normal_term = normal_weight * self._rest_normals  # (3, n)
-        self._pieces = piece_bounds(n, most=2)
+        self._pieces = piece_bounds(n, most=2)  # of the fit (all vertices used)
+        self._free_pieces = piece_bounds(n_free, most=2)  # of the right side (the free ones)
 
     def _numpy_spoke_matrices(self):
         """Return the numpy code's ``(3n, n)`` and ``(n, 3n)`` stacks of ``W_a: (i, j) -> w_ij e_ij[a]``
@@ -169,7 +170,7 @@ class RigidRefinement:
             return (0.5 * (own.T + theirs))[:n_free] - fixed_part
         right = np.empty((n_free, 3))
         inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
-        _in_pieces(compiled.right_side, piece_bounds(n_free, most=2), inputs, (right,))
+        _in_pieces(compiled.right_side, self._free_pieces, inputs, (right,))
         return right
 
 
