@@ -51,5 +51,6 @@ def factorise(matrix, name):
     """Return an object with ``solve`` for ``matrix``: a backend of ``SparseCholesky`` or scipy's splu."""
     return spla.splu(matrix.tocsc()) if name == "splu" else SparseCholesky(matrix, backend=name)
 
+
 if __name__ == "__main__":
     main()

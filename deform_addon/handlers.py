@@ -89,4 +89,3 @@ def unregister():
             handler_list.remove(function)
     if bpy.app.timers.is_registered(_settle_followers):  # a settle still pending must not outlive us
         bpy.app.timers.unregister(_settle_followers)
-

@@ -54,6 +54,7 @@ SCENARIOS = (*SURVEY_SCENARIOS, "woody-hi", "hand")
 #: From the object towards the camera, per scenario (world space); the rest use ``render.THREE_QUARTER``.
 VIEWS = {"woody-hi": (0.0, -1.0, 0.0), "hand": (0.6, -1.2, 1.1), "bumpy_plane": (0.4, -1.3, 1.0)}
 
+
 # ------------------------------------------------------------------------------------------ Blender
 def new_mesh_object(name, vertices, triangles, rotation=(0.0, 0.0, 0.0)):
     """Return a new, active mesh object ``name`` from ``(n, 3)`` vertices and ``(m, 3)`` triangles.

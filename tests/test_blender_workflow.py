@@ -83,6 +83,7 @@ def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):
     tip = vertices[:, 0] > 0.7
     np.testing.assert_allclose(shown["SMOOTH_DEFORMED"][tip], shown["SMOOTH"][tip] + [0, 0, 0.5], atol=1e-5)
     np.testing.assert_allclose(shown["RESULT"][tip], vertices[tip] + [0, 0, 0.5], atol=1e-5)
+
     # B has lost the bumps of S: its grid Laplacian in the free middle is far smaller
     def roughness(points):
         z = points[:, 2].reshape(21, 21)[1:-1, 8:13]

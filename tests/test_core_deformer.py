@@ -126,7 +126,6 @@ def test_every_solver_backend_gives_the_same_solution(bar):
     np.testing.assert_allclose(solutions["cvxopt"], solutions["cholespy"], rtol=0, atol=1e-9 * np.abs(reference).max())
 
 
-
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_every_kind_of_right_side_gives_the_same_solution(bar, backend):
     """One column, several, sparse ones, and all-zero columns (whose sparse solution cvxopt drops) agree."""
@@ -145,6 +144,7 @@ def test_every_kind_of_right_side_gives_the_same_solution(bar, backend):
         x = factor.solve(right_sides)
         assert x.shape == b.shape and x.dtype == np.float64
         np.testing.assert_allclose(x, one_by_one, rtol=0, atol=1e-12 * np.abs(one_by_one).max())
+
 
 def _bar_system_with_a_diagonal():
     """Return ``(A_ff, diagonal, right sides, the solution for A_ff + diag(diagonal))`` on the course's bar."""

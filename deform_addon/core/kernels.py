@@ -92,6 +92,7 @@ def _build():
     except ImportError:  # not installed
         return {}
     try:
+
         def jit(function):
             # numba names a cache entry after the file and the function, but loading one imports the
             # module that wrote it by name. This file is imported as bl_ext.<repository>.detail_deform.…

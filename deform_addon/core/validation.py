@@ -33,9 +33,7 @@ def check_mesh(vertices, triangles):
             raise ValueError("Triangle indices must be whole numbers.")
     F = np.array(F_raw, dtype=np.int64, order="C")
     if F.min() < 0 or F.max() >= V.shape[0]:
-        raise ValueError(
-            f"Triangle indices must lie in [0, {V.shape[0] - 1}], found {int(F.min())} to {int(F.max())}."
-        )
+        raise ValueError(f"Triangle indices must lie in [0, {V.shape[0] - 1}], found {int(F.min())} to {int(F.max())}.")
     return V, F
 
 
@@ -47,9 +45,7 @@ def check_handle_ids(handle_ids, n_vertices, n_handles=None):
     """
     ids_raw = np.asarray(handle_ids)
     if ids_raw.ndim != 1 or ids_raw.shape[0] != n_vertices:
-        raise ValueError(
-            f"Handle ids must give one label per vertex: expected {n_vertices}, got {ids_raw.size}."
-        )
+        raise ValueError(f"Handle ids must give one label per vertex: expected {n_vertices}, got {ids_raw.size}.")
     if not np.issubdtype(ids_raw.dtype, np.integer):
         if not np.issubdtype(ids_raw.dtype, np.number) or not np.array_equal(ids_raw, np.round(ids_raw)):
             raise ValueError("Handle ids must be whole numbers (-1 for free, 0..H-1 for a handle).")
