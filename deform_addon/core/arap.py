@@ -1,19 +1,24 @@
 """As-rigid-as-possible refinement: local-global steps that turn a deformation into a rod-like one.
 
-The energy is Sorkine and Alexa's ("As-rigid-as-possible surface modeling", 2007) with cotangent
-weights over the one-ring spokes: ``sum_ij w_ij |(p_i - p_j) - R_i (s_i - s_j)|^2``, s the rest
-positions, p the deformed ones, R_i a rotation per vertex, the handle vertices fixed. Each step fits
-every R_i to its one-ring (local) and solves ``K_ff p_f = b_f - K_fc p_c`` for the free vertices
-(global, with K the cotangent Laplacian factored once at bind).
+The energy is the spokes-and-rims one of Chao et al. ("A simple geometric model for elastic
+deformations", 2010), with cotangent weights: every vertex i has a rotation R_i, and every triangle t
+around i holds all three of its edges to it, ``sum_i sum_(t at i) sum_(edge jk of t) c_t,jk
+|(p_j - p_k) - R_i (s_j - s_k)|^2``, s the rest positions, p the deformed ones, c_t,jk half the
+cotangent of the angle of t opposite jk, the handle vertices fixed. Fitting R_i to its spokes alone
+(Sorkine and Alexa 2007) has bad stationary points under pulls, where a ring folds over instead of
+stretching; the rims (the edges opposite i) tie neighbouring rotations together and remove them.
+Each step fits every R_i to the triangles around it (local) and solves ``K_ff p_f = b_f - K_fc p_c``
+(global, K the cotangent Laplacian factored once at bind, ``b_a = sum_(t at a) Rbar_t sum_(edges ab
+of t) c_t,ab (s_a - s_b)``, Rbar_t the mean of the rotations of t's corners).
 
 The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of Horn's symmetric
-4x4 matrix of the one-ring's covariance, found by a few power iterations that start from the last
-step's quaternion (rotations change little from step to step). The one-ring's spokes of a surface
-are nearly coplanar, so the vertex normal joins them as one more spoke, which makes the fit full
-rank. The first step can be given its rotations instead (the deformer blends the handles' rotations),
-so that a start that pinched (a linear twist) is not fitted. Where numba is installed the local fit
-(normals, covariances, rotations, right side) runs as compiled loops over the vertices (``kernels``);
-the numpy code, on ``(k, n)`` arrays, is the reference. Each step ends in one triangular solve.
+4x4 matrix of the covariance, found by a few power iterations that start from the last step's
+quaternion (rotations change little from step to step). The edges around a vertex of a flat region
+are coplanar, so the vertex normal joins them as one more edge, which makes the fit full rank. The
+first step can be given its rotations instead (the deformer blends the handles' rotations), so that
+a start that pinched (a linear twist) is not fitted. Where numba is installed the local fit (normals,
+triangle covariances, rotations, right side) runs as compiled loops (``kernels``); the numpy code, on
+``(k, n)`` arrays, is the reference. Each step ends in one triangular solve.
 """
 
 from functools import partial
@@ -34,68 +39,41 @@ class RigidRefinement:
     """The prefactored as-rigid-as-possible system of one mesh and one set of fixed vertices.
 
     cotangent: ``(n_s, n_s)`` sparse, libigl's cotangent matrix over the solvable vertices (compact
-    indices, negative semidefinite); triangles: ``(m, 3)`` int, its triangles; rest_t: ``(3, n_s)``
-    float64 rest positions of those vertices;
+    indices, negative semidefinite); triangles: ``(m, 3)`` int, its triangles; triangle_weights:
+    ``(m, 3)`` float, half the cotangent at each corner (the weight of the edge opposite it, libigl's
+    ``cotmatrix_entries``; summed over the triangles they are the cotangent matrix); rest_t: ``(3, n_s)``
+    float64 rest positions of those vertices (the shape kept rigid: the weights stay the rest mesh's);
     free, fixed: ``(n_f,)``, ``(n_c,)`` int compact indices of the free and the fixed vertices (the
     others, if any, take no part); factor: a callable returning a ``SparseCholesky`` of a matrix, or
     the ``factor`` of another refinement of the same mesh and vertices (only the rest shape differs).
-    Only the fixed vertices next to a free one enter the steps (``fixed_used`` says which).
+    Only the fixed vertices that share a triangle with a free one, or with one of those, enter the
+    steps (``fixed_used`` says which), and only the triangles all of whose corners enter: so every
+    rotation a free vertex's right side reads is fitted to all the triangles around its vertex.
     """
 
-    def __init__(self, cotangent, triangles, rest_t, free, fixed, factor):
+    def __init__(self, cotangent, triangles, triangle_weights, rest_t, free, fixed, factor):
         stiffness = (-cotangent).tocsr()
-        touches_free = np.asarray(abs(stiffness[free][:, fixed]).sum(axis=0)).ravel() > 0
-        self.fixed_used = np.flatnonzero(touches_free)
+        self.fixed_used = _fixed_in_reach(triangles, free, fixed, len(rest_t[0]))
         used = np.concatenate([free, fixed[self.fixed_used]])
         self.free = free
         stiffness = stiffness[used][:, used].tocsr()
-        n_free = len(free)
+        n_free, n = len(free), len(used)
         self.factor = factor(stiffness[:n_free][:, :n_free].tocsc()) if callable(factor) else factor
         self._coupling = stiffness[:n_free][:, n_free:].tocsr()
 
-        weights = -stiffness.copy()  # w_ij > 0 off the diagonal for well-shaped triangles
-        weights.setdiag(0.0)
-        weights.eliminate_zeros()
-        ring_start = weights.indptr.astype(np.int32)
-        weights = weights.tocoo()  # in the rows' order
-        i, j, w = weights.row, weights.col, weights.data
-        rest = rest_t[:, used]
-        spokes = rest[:, i] - rest[:, j]  # e_ij = s_i - s_j, (3, e)
-        n = len(used)
-        weighted_spokes = w * spokes
-        #: The one-ring as the compiled fit reads it: spoke starts, neighbours, ``w_ij e_ij`` (3, e).
-        self._ring = (ring_start, j.astype(np.int32), weighted_spokes)
-        self._ring_rows = i
-        self._spoke_matrices = None  # the numpy code's, built on its first use
-        #: sum_j w_ij e_ij at each vertex, (3, n)
-        self._spoke_sum = np.stack([np.bincount(i, weights=weighted_spokes[a], minlength=n) for a in range(3)])
-        # The one-ring spokes of a surface are nearly coplanar, so their covariance has a near-zero
-        # singular value and the rotation about the normal is ill-posed. The normal, weighted like a
-        # spoke of the ring's size, makes the fit full rank (rest normal -> deformed normal).
         position_of = np.full(len(rest_t[0]), -1, dtype=np.int64)
         position_of[used] = np.arange(n)
         local = position_of[triangles]
-        self._normals = _ThreadedNormals(local[(local >= 0).all(axis=1)], n)
-        self._rest_normals = self._normals(rest)
-        normal_weight = (
-            np.abs(w * (spokes * spokes).sum(axis=0))
-            @ sp.csr_matrix((np.ones(len(i)), (np.arange(len(i)), i)), shape=(len(i), n))
-            / 2
-        )
-        self._normal_term = normal_weight * self._rest_normals  # (3, n)
+        kept = (local >= 0).all(axis=1)
+        self._energy = _SpokesAndRims(local[kept], np.asarray(triangle_weights)[kept], rest_t[:, used], n)
+        self._normals = _ThreadedNormals(local[kept], n)
+        self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
+        # The edges around a vertex of a flat region are coplanar, so their covariance has a near-zero
+        # singular value and the rotation about the normal is ill-posed. The normal, weighted like half
+        # the edges around the vertex, makes the fit full rank (rest normal -> deformed normal).
+        self._normal_term = self._energy.edge_weight_around / 2 * self._rest_normals  # (3, n)
         self._pieces = piece_bounds(n, most=2)  # of the fit (all vertices used)
         self._free_pieces = piece_bounds(n_free, most=2)  # of the right side (the free ones)
-
-    def _numpy_spoke_matrices(self):
-        """Return the numpy code's ``(3n, n)`` and ``(n, 3n)`` stacks of ``W_a: (i, j) -> w_ij e_ij[a]``
-        (so that one product gives all nine covariance entries), built once (0.25 s at 160k vertices)."""
-        if self._spoke_matrices is None:
-            n = len(self._spoke_sum[0])
-            _ring_start, neighbours, weighted_spokes = self._ring
-            spokes = (self._ring_rows, neighbours)
-            by_axis = [sp.csr_matrix((weighted_spokes[a], spokes), shape=(n, n)) for a in range(3)]
-            self._spoke_matrices = (sp.vstack(by_axis).tocsr(), sp.hstack(by_axis).tocsr())
-        return self._spoke_matrices
 
     def refine(self, free_t, fixed_t, iterations, start_free=None, start_fixed=None):
         """Return the ``(3, n_f)`` free positions after ``iterations`` steps.
@@ -134,16 +112,14 @@ class RigidRefinement:
             start, steps = quaternions, POWER_STEPS
         normals = self._normals(p)
         rotations, fitted = np.empty((3, 3, n)), np.empty((4, n))
-        inputs = (p, *self._ring, self._spoke_sum, self._normal_term, normals, start, steps)
+        inputs = (p, *self._energy.ring, self._energy.covariance_terms, self._normal_term, normals, start, steps)
         _in_pieces(compiled.fit, self._pieces, inputs, (rotations, fitted))
         return rotations, fitted
 
     def _fit_rotations_numpy(self, p, quaternions):
         """``_fit_rotations`` in numpy (the reference, and where numba is missing)."""
         n = p.shape[1]
-        # C_i = sum_j w_ij e_ij (p_i - p_j)^T = spoke_sum_i p_i^T - sum_j w_ij e_ij p_j^T
-        neighbour_terms = (self._numpy_spoke_matrices()[0] @ p.T).reshape(3, n, 3)  # [a, i, b]
-        covariance = self._spoke_sum[:, None, :] * p[None, :, :] - neighbour_terms.transpose(0, 2, 1)
+        covariance = self._energy.covariances_numpy(p)
         covariance += self._normal_term[:, None, :] * self._normals(p)[None, :, :]
         horn = _horn_matrix(covariance)
         q = quaternions
@@ -152,7 +128,7 @@ class RigidRefinement:
             q = np.zeros((4, n))
             q[0] = 1.0
             steps = FIRST_POWER_STEPS
-        shift = np.sqrt(np.einsum("abn,abn->n", covariance, covariance)) * np.sqrt(3.0)  # 3.6x faster than sum
+        shift = np.sqrt(np.einsum("abn,abn->n", covariance, covariance)) * np.sqrt(3.0)  # faster than a sum
         for _ in range(steps):
             q = np.einsum("abn,bn->an", horn, q) + shift * q
             q /= np.sqrt((q * q).sum(axis=0))
@@ -160,18 +136,82 @@ class RigidRefinement:
 
     def _right_side(self, rotations, fixed_part):
         """Return the right side of the free vertices' solve, ``(n_f, 3)``: ``b_f - fixed_part``, where
-        ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij`` for the ``(3, 3, n)`` rotations, and fixed_part ``K_fc p_c``."""
+        ``b_a = sum_(t at a) Rbar_t g_ta`` for the ``(3, 3, n)`` rotations (see the module), and
+        fixed_part ``K_fc p_c``."""
         compiled = kernels.rigid_fit()
         n_free = len(self.free)
         if compiled is None:
-            own = np.einsum("abn,bn->an", rotations, self._spoke_sum)  # R_i sum_j w_ij e_ij
-            stacked = np.ascontiguousarray(rotations.transpose(1, 2, 0).reshape(-1, 3))  # row b*n + i: R_i[:, b]
-            theirs = self._numpy_spoke_matrices()[1] @ stacked  # sum_b W_b R[:, b]
-            return (0.5 * (own.T + theirs))[:n_free] - fixed_part
+            return self._energy.right_side_numpy(rotations, n_free) - fixed_part
         right = np.empty((n_free, 3))
-        inputs = (rotations, *self._ring, self._spoke_sum, fixed_part)
+        inputs = (rotations, *self._energy.ring, self._energy.right_terms, fixed_part)
         _in_pieces(compiled.right_side, self._free_pieces, inputs, (right,))
         return right
+
+
+class _SpokesAndRims:
+    """The spokes-and-rims energy of a rigid system gathered by closed one-ring, so that a step's
+    two sums are loops over each vertex's ring ``j`` (itself included) of precomputed 3-vectors.
+
+    Both sums are linear in what they read: the covariance of vertex i, ``C_i = sum_j a_ij p_j^T``
+    (each edge of a triangle at i is ``p_v - p_u``, so ``a_ij`` collects its weighted rest edges with a
+    sign), and the right side, ``b_i = sum_j R_j h_ij`` (``Rbar_t`` is the mean of its corners'
+    rotations, so ``h_ij`` collects a third of ``g_ti`` over the triangles at both i and j).
+
+    triangles: ``(m, 3)`` int over n vertices; weights: ``(m, 3)`` half cotangents (the weight of the
+    edge opposite each corner); rest_t: ``(3, n)`` rest positions. Holds ``ring``: the CSR arrays
+    ``(n + 1,)`` and ``(r,)`` int32 of each closed ring (sorted); ``covariance_terms`` ``a`` and
+    ``right_terms`` ``h``, ``(3, r)`` each, in the ring's order.
+    """
+
+    def __init__(self, triangles, weights, rest_t, n):
+        corners = np.asarray(triangles, dtype=np.int64).T  # (3, m)
+        weights = np.asarray(weights, dtype=np.float64).T  # (3, m), by corner
+        start, end = np.roll(corners, -1, axis=0), np.roll(corners, -2, axis=0)
+        rest_edges = rest_t[:, end] - rest_t[:, start]  # [axis, k, t]: from corner k + 1 to k + 2
+        weighted = weights * rest_edges  # c_k e_k
+        # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
+        at_corner = np.roll(weighted, -1, axis=1) - np.roll(weighted, -2, axis=1)  # [axis, c, t]
+        # g_ti at corner r: its two edges, each times the weight of the corner opposite it.
+        s_a = rest_t[:, corners]  # [axis, r, t]
+        s_b, s_c = np.roll(s_a, -1, axis=1), np.roll(s_a, -2, axis=1)
+        w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
+        out_of_corner = w_ab * (s_a - s_b) + w_ac * (s_a - s_c)  # [axis, r, t]
+        rows = np.repeat(corners[:, None, :], 3, axis=1).ravel()  # owner r, member c, triangle t
+        cols = np.repeat(corners[None, :, :], 3, axis=0).ravel()
+        covariance = np.repeat(at_corner[:, None, :, :], 3, axis=1).reshape(3, -1)  # a: by member c
+        right = np.repeat(out_of_corner[:, :, None, :], 3, axis=2).reshape(3, -1) / 3.0  # h: by owner r
+        by_axis = [sp.csr_matrix((values, (rows, cols)), shape=(n, n)) for values in (*covariance, *right)]
+        for matrix in by_axis:
+            matrix.sort_indices()
+        self.ring = (by_axis[0].indptr.astype(np.int32), by_axis[0].indices.astype(np.int32))
+        self.covariance_terms = np.ascontiguousarray(np.stack([m.data for m in by_axis[:3]]))
+        self.right_terms = np.ascontiguousarray(np.stack([m.data for m in by_axis[3:]]))
+        self._by_axis = by_axis  # the numpy code's sparse matrices
+        lengths_sq = (rest_edges**2).sum(axis=0)  # (3, m)
+        per_triangle = (np.abs(weights) * lengths_sq).sum(axis=0)
+        #: sum of |c| |e|^2 over the edges of the triangles at each vertex, (n,)
+        self.edge_weight_around = np.bincount(corners.ravel(), weights=np.tile(per_triangle, 3), minlength=n)
+
+    def covariances_numpy(self, p):
+        """Return the ``(3, 3, n)`` covariances ``C_i[a, b] = sum_j a_ij[a] p_j[b]`` for positions ``(3, n)``."""
+        return np.stack([np.stack([matrix @ p[b] for b in range(3)]) for matrix in self._by_axis[:3]])
+
+    def right_side_numpy(self, rotations, n_free):
+        """Return ``(n_f, 3)`` ``b_i = sum_j R_j h_ij`` for the first n_f vertices; rotations ``(3, 3, n)``."""
+        h = [matrix[:n_free] for matrix in self._by_axis[3:]]
+        return np.stack([sum(h[b] @ rotations[a, b] for b in range(3)) for a in range(3)], axis=1)
+
+
+def _fixed_in_reach(triangles, free, fixed, n):
+    """Return the positions in ``fixed`` of the fixed vertices two triangles or fewer from a free one.
+
+    triangles: ``(m, 3)`` int over n vertices; free, fixed: ``(n_f,)``, ``(n_c,)`` int.
+    """
+    reached = np.zeros(n, dtype=bool)
+    reached[free] = True
+    for _ in range(2):
+        reached[triangles[reached[triangles].any(axis=1)]] = True
+    return np.flatnonzero(reached[fixed])
 
 
 def _in_pieces(kernel, bounds, inputs, outputs):

@@ -20,6 +20,7 @@ Two options go past the course, both off by default (then the method is the cour
 import threading
 import time
 
+import igl
 import numpy as np
 import scipy.sparse as sp
 
@@ -194,6 +195,7 @@ class Deformer:
         self._constrained = constrained
         self._lay_out_moves(free, handle_vertices, constrained)
         self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
+        self._triangle_weights = None  # S's half cotangents by corner, (m_s, 3), built with the first
         self.handle_ids = ids
         self.n_handles = n_handles
         self.warnings = warnings
@@ -293,15 +295,18 @@ class Deformer:
     def _rigid_system(self, surface):
         """Return the ``RigidRefinement`` keeping S (``"rest"``) or B (``"smooth"``) rigid, built once.
 
-        Both share one factor of the cotangent Laplacian of S.
+        Both share one factor of the cotangent Laplacian of S, and its weights: S's cotangents.
         """
         if surface not in self._rigid:
             started = time.perf_counter()
             shape_t = self._rest_t if surface == "rest" else self._smooth_rest_t
             shared = next(iter(self._rigid.values()), None)
+            if self._triangle_weights is None:
+                self._triangle_weights = igl.cotmatrix_entries(self._rest[self._solvable], self._compact_faces)
             self._rigid[surface] = RigidRefinement(
                 self._operators.cotangent,
                 self._compact_faces,
+                self._triangle_weights,
                 np.ascontiguousarray(shape_t[:, self._solvable], dtype=np.float64),
                 self._compact[self._free],
                 self._compact[self._constrained],

@@ -5,12 +5,12 @@ numpy's decode (``details.DetailBlock``) makes about fifty passes over arrays of
 the face corners, cross products, the normal sums, the tangent frames, the decode. ``_decode_block``
 does the same operations in the same order, so its result is the same to the last bit, in one pass
 over the faces and one over the vertices: 3 to 4 times faster at 160k vertices. The rigid steps'
-local fit (``arap.RigidRefinement``: the vertex normals, a covariance, Horn's matrix and a few power
-iterations per vertex, then the right side of the global solve) is three loops over the vertices,
-``_normals_block``, ``_fit_rotations_range`` and ``_rigid_right_side_range``, instead of some forty
-array passes. The decode and ``_normals_block`` share the normals' two loops (``_face_normals``,
-``_unit_normal``). Every kernel releases the interpreter lock, so pieces of a pass run on the worker
-threads side by side.
+local fit (``arap.RigidRefinement``: the vertex normals, a covariance over the closed one-ring,
+Horn's matrix and a few power iterations per vertex, then the right side of the global solve) is
+three loops over the vertices, ``_normals_block``, ``_fit_rotations_range`` and
+``_rigid_right_side_range``, instead of some forty array passes. The decode and ``_normals_block``
+share the normals' two loops (``_face_normals``, ``_unit_normal``). Every kernel releases the
+interpreter lock, so pieces of a pass run on the worker threads side by side.
 
 numba is imported on first use, and the compiled code is cached on disk next to this file (the first
 use on a machine compiles it). Without numba, or with the environment variable
@@ -28,7 +28,8 @@ import numpy as np
 
 
 class RigidKernels(NamedTuple):
-    """The compiled loops of a rigid step: ``_normals_block``, ``_fit_rotations_range``, ``_rigid_right_side_range``."""
+    """The compiled loops of a rigid step (see ``arap.RigidRefinement``): the vertex normals, the
+    rotations and the right side."""
 
     normals: Callable
     fit: Callable
@@ -62,7 +63,9 @@ def decoder():
 def rigid_fit():
     """Return the ``RigidKernels`` of the rigid steps' local fit, or None where numba cannot be used."""
     kernels = _kernels()
-    return RigidKernels(kernels["normals"], kernels["fit"], kernels["right"]) if kernels else None
+    if not kernels:
+        return None
+    return RigidKernels(*(kernels[name] for name in RigidKernels._fields))
 
 
 def describe():
@@ -106,10 +109,10 @@ def _build():
             "decode": jit(_decode_block),
             "normals": jit(_normals_block),
             "fit": jit(_fit_rotations_range),
-            "right": jit(_rigid_right_side_range),
+            "right_side": jit(_rigid_right_side_range),
         }
         _try_decode(compiled["decode"])
-        _try_rigid_fit(compiled["normals"], compiled["fit"], compiled["right"])
+        _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
         return compiled
     except Exception as error:  # numba built for another numpy, or unable to compile here
         warnings.warn(f"Detail Deform runs its loops in numpy: numba could not be used ({error}).", stacklevel=2)
@@ -130,47 +133,44 @@ def _try_decode(kernel):
             raise ArithmeticError("the kernel gave a non-finite position on a plain triangle")
 
 
-def _try_rigid_fit(normals, fit, right):
-    """Fit the rotation of a vertex with two spokes (its one face's normal too), and its right side;
-    raise if any result is not finite."""
-    ring_start, ring_vertex = np.array([0, 2, 2, 2], dtype=np.int32), np.array([1, 2], dtype=np.int32)
-    spokes = np.array([[-1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])  # s_0 - s_j, weight 1
-    positions = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # the ring turned a quarter
+def _try_rigid_fit(rigid):
+    """Fit the rotations of one triangle turned a quarter about z (each vertex's closed ring is all
+    three), and the right side of its first corner; raise if any result is not finite."""
+    ring_start, ring_vertex = np.array([0, 3, 6, 9], dtype=np.int32), np.tile(np.arange(3, dtype=np.int32), 3)
+    terms = np.tile(np.array([[0.0, 1.0, -1.0], [-1.0, 0.0, 1.0], [0.0, 0.0, 0.0]]), 3)  # (3, 9)
+    positions = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
     corners = [np.array([k], dtype=np.int32) for k in range(3)]
     face_start, faces = np.array([0, 1, 2, 3], dtype=np.int32), np.zeros(3, dtype=np.int32)
     unit_normals = np.zeros((3, 3))
-    normals(positions, *corners, face_start, faces, np.ones(0), np.empty((1, 3)), 0, unit_normals)
-    spoke_sum, zeros = np.zeros((3, 3)), np.zeros((3, 3))
-    spoke_sum[:, 0] = spokes.sum(axis=1)
+    rigid.normals(positions, *corners, face_start, faces, np.ones(0), np.empty((1, 3)), 0, unit_normals)
     start = np.zeros((4, 3))
     start[0] = 1.0
     rotations, quaternions, right_side = np.zeros((3, 3, 3)), np.zeros((4, 3)), np.zeros((1, 3))
-    fit(positions, ring_start, ring_vertex, spokes, spoke_sum, zeros, unit_normals, start, 24, 0, 1, rotations,
-        quaternions)  # fmt: skip
-    right(rotations, ring_start, ring_vertex, spokes, spoke_sum, np.zeros((1, 3)), 0, 1, right_side)
-    results = (unit_normals, rotations[:, :, 0], right_side)
+    rigid.fit(positions, ring_start, ring_vertex, terms, np.zeros((3, 3)), unit_normals, start, 24, 0, 3, rotations,
+              quaternions)  # fmt: skip
+    rigid.right_side(rotations, ring_start, ring_vertex, terms, np.zeros((1, 3)), 0, 1, right_side)
+    results = (unit_normals, rotations, right_side)
     if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
 
 
-def _fit_rotations_range(positions_t, ring_start, ring_vertex, weighted_spokes, spoke_sum, normal_term, normals,
-                         start, steps, first, stop, rotations, quaternions):  # fmt: skip
+def _fit_rotations_range(positions_t, ring_start, ring_vertex, covariance_terms, normal_term, normals, start, steps,
+                         first, stop, rotations, quaternions):  # fmt: skip
     """Fit the rotation R_i of every vertex i in ``first..stop - 1`` (``arap.RigidRefinement._fit_rotations``).
 
-    positions_t: ``(3, n)`` float64 positions p; ring_start ``(n + 1,)``, ring_vertex ``(s,)``: the
-    spokes of vertex i are ``ring_start[i]..ring_start[i + 1] - 1``, spoke k to vertex
-    ``ring_vertex[k]``; weighted_spokes: ``(3, s)`` ``w_ij e_ij``; spoke_sum: ``(3, n)``
-    ``sum_j w_ij e_ij``; normal_term, normals: ``(3, n)`` the weighted rest normals and the unit normals
-    of p; start: ``(4, n)`` unit quaternions to start the ``steps`` power iterations from. Writes
-    ``rotations`` ``(3, 3, n)`` (R[a, b] by vertex) and ``quaternions`` ``(4, n)``, the same operations
-    in the same order as the numpy code.
+    positions_t: ``(3, n)`` float64 positions p; ring_start ``(n + 1,)``, ring_vertex ``(r,)``: the
+    closed ring of vertex i is ``ring_vertex[ring_start[i]:ring_start[i + 1]]``; covariance_terms:
+    ``(3, r)`` the ``a_ij`` of ``arap._SpokesAndRims`` (``C_i = sum_j a_ij p_j^T``); normal_term,
+    normals: ``(3, n)`` the weighted rest normals and the unit normals of p; start: ``(4, n)`` unit
+    quaternions to start the ``steps`` power iterations from. Writes ``rotations`` ``(3, 3, n)``
+    (R[a, b] by vertex) and ``quaternions`` ``(4, n)``, the same operations as the numpy code.
     """
     p = positions_t
     for i in range(first, stop):
         s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
         for k in range(ring_start[i], ring_start[i + 1]):
             j = ring_vertex[k]
-            ex, ey, ez = weighted_spokes[0, k], weighted_spokes[1, k], weighted_spokes[2, k]
+            ex, ey, ez = covariance_terms[0, k], covariance_terms[1, k], covariance_terms[2, k]
             px, py, pz = p[0, j], p[1, j], p[2, j]
             s00 += ex * px
             s01 += ex * py
@@ -181,13 +181,11 @@ def _fit_rotations_range(positions_t, ring_start, ring_vertex, weighted_spokes, 
             s20 += ez * px
             s21 += ez * py
             s22 += ez * pz
-        ax, ay, az = spoke_sum[0, i], spoke_sum[1, i], spoke_sum[2, i]
-        px, py, pz = p[0, i], p[1, i], p[2, i]
         gx, gy, gz = normal_term[0, i], normal_term[1, i], normal_term[2, i]
         mx, my, mz = normals[0, i], normals[1, i], normals[2, i]
-        sxx, sxy, sxz = ax * px - s00 + gx * mx, ax * py - s01 + gx * my, ax * pz - s02 + gx * mz
-        syx, syy, syz = ay * px - s10 + gy * mx, ay * py - s11 + gy * my, ay * pz - s12 + gy * mz
-        szx, szy, szz = az * px - s20 + gz * mx, az * py - s21 + gz * my, az * pz - s22 + gz * mz
+        sxx, sxy, sxz = s00 + gx * mx, s01 + gx * my, s02 + gx * mz
+        syx, syy, syz = s10 + gy * mx, s11 + gy * my, s12 + gy * mz
+        szx, szy, szz = s20 + gz * mx, s21 + gz * my, s22 + gz * mz
         h00, h11, h22, h33 = sxx + syy + szz, sxx - syy - szz, -sxx + syy - szz, -sxx - syy + szz
         h01, h02, h03 = syz - szy, szx - sxz, sxy - syx
         h12, h13, h23 = sxy + syx, szx + sxz, syz + szy
@@ -215,28 +213,27 @@ def _fit_rotations_range(positions_t, ring_start, ring_vertex, weighted_spokes, 
         rotations[2, 2, i] = 1 - 2 * (x * x + y * y)
 
 
-def _rigid_right_side_range(rotations, ring_start, ring_vertex, weighted_spokes, spoke_sum, fixed_part, first,
-                            stop, out):  # fmt: skip
+def _rigid_right_side_range(rotations, ring_start, ring_vertex, right_terms, fixed_part, first, stop, out):
     """Write ``b_i - fixed_part[i]`` into ``out[i]`` for i in ``first..stop - 1``, where
-    ``b_i = 1/2 sum_j w_ij (R_i + R_j) e_ij`` (``arap.RigidRefinement._right_side``).
+    ``b_i = sum_j R_j h_ij`` over the closed ring (``arap.RigidRefinement._right_side``).
 
-    rotations: ``(3, 3, n)``; the ring arrays and spoke_sum as for ``_fit_rotations_range``;
-    fixed_part, out: ``(n_f, 3)``, the free vertices being the first n_f. The sum over the ring is
-    taken spoke by spoke (scipy's is axis by axis), so the result may differ from numpy's in the last bits.
+    rotations: ``(3, 3, n)``; the ring arrays as for ``_fit_rotations_range``; right_terms: ``(3, r)``
+    the ``h_ij``; fixed_part, out: ``(n_f, 3)``, the free vertices being the first n_f. The ring is
+    summed term by term (scipy's sum is axis by axis), so the result may differ from numpy's in the
+    last bits.
     """
     r = rotations
     for i in range(first, stop):
-        t0 = t1 = t2 = 0.0  # sum_j w_ij R_j e_ij, by axis
+        b0 = b1 = b2 = 0.0
         for k in range(ring_start[i], ring_start[i + 1]):
             j = ring_vertex[k]
-            ex, ey, ez = weighted_spokes[0, k], weighted_spokes[1, k], weighted_spokes[2, k]
-            t0 += r[0, 0, j] * ex + r[0, 1, j] * ey + r[0, 2, j] * ez
-            t1 += r[1, 0, j] * ex + r[1, 1, j] * ey + r[1, 2, j] * ez
-            t2 += r[2, 0, j] * ex + r[2, 1, j] * ey + r[2, 2, j] * ez
-        sx, sy, sz = spoke_sum[0, i], spoke_sum[1, i], spoke_sum[2, i]
-        out[i, 0] = 0.5 * ((r[0, 0, i] * sx + r[0, 1, i] * sy + r[0, 2, i] * sz) + t0) - fixed_part[i, 0]
-        out[i, 1] = 0.5 * ((r[1, 0, i] * sx + r[1, 1, i] * sy + r[1, 2, i] * sz) + t1) - fixed_part[i, 1]
-        out[i, 2] = 0.5 * ((r[2, 0, i] * sx + r[2, 1, i] * sy + r[2, 2, i] * sz) + t2) - fixed_part[i, 2]
+            hx, hy, hz = right_terms[0, k], right_terms[1, k], right_terms[2, k]
+            b0 += r[0, 0, j] * hx + r[0, 1, j] * hy + r[0, 2, j] * hz
+            b1 += r[1, 0, j] * hx + r[1, 1, j] * hy + r[1, 2, j] * hz
+            b2 += r[2, 0, j] * hx + r[2, 1, j] * hy + r[2, 2, j] * hz
+        out[i, 0] = b0 - fixed_part[i, 0]
+        out[i, 1] = b1 - fixed_part[i, 1]
+        out[i, 2] = b2 - fixed_part[i, 2]
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,
