@@ -45,27 +45,34 @@ class RigidRefinement:
     float64 rest positions of those vertices (the shape kept rigid: the weights stay the rest mesh's);
     free, fixed: ``(n_f,)``, ``(n_c,)`` int compact indices of the free and the fixed vertices (the
     others, if any, take no part); factor: a callable returning a ``SparseCholesky`` of a matrix, or
-    the ``factor`` of another refinement of the same mesh and vertices (only the rest shape differs).
+    the ``factor`` of another refinement of the same mesh and vertices (only the rest shape differs);
+    smoothness: l in [0, 1), the weight of Smooth ARAP's term (see ``_smooth_system``), with mass:
+    ``(n_s,)`` the Voronoi mass of the rest mesh S (needed where l > 0).
     Only the fixed vertices that share a triangle with a free one, or with one of those, enter the
     steps (``fixed_used`` says which), and only the triangles all of whose corners enter: so every
     rotation a free vertex's right side reads is fitted to all the triangles around its vertex.
     """
 
-    def __init__(self, cotangent, triangles, triangle_weights, rest_t, free, fixed, factor):
-        stiffness = (-cotangent).tocsr()
+    def __init__(self, cotangent, triangles, triangle_weights, rest_t, free, fixed, factor, mass=None, smoothness=0.0):
         self.fixed_used = _fixed_in_reach(triangles, free, fixed, len(rest_t[0]))
         used = np.concatenate([free, fixed[self.fixed_used]])
         self.free = free
-        stiffness = stiffness[used][:, used].tocsr()
         n_free, n = len(free), len(used)
-        self.factor = factor(stiffness[:n_free][:, :n_free].tocsc()) if callable(factor) else factor
-        self._coupling = stiffness[:n_free][:, n_free:].tocsr()
+        stiffness = (-cotangent).tocsr()[used][:, used].tocsr()
+        system, smooth_right = stiffness, None
+        if smoothness > 0:
+            system, smooth_right = _smooth_system(
+                stiffness, mass[used] / mass.mean(), rest_t[:, used], n_free, smoothness
+            )
+        self.factor = factor(system[:n_free][:, :n_free].tocsc()) if callable(factor) else factor
+        self._coupling = system[:n_free][:, n_free:].tocsr()
 
         position_of = np.full(len(rest_t[0]), -1, dtype=np.int64)
         position_of[used] = np.arange(n)
         local = position_of[triangles]
         kept = (local >= 0).all(axis=1)
-        self._energy = _SpokesAndRims(local[kept], np.asarray(triangle_weights)[kept], rest_t[:, used], n)
+        weights = np.asarray(triangle_weights)[kept]
+        self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, 1.0 - smoothness, smooth_right)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
         # The edges around a vertex of a flat region are coplanar, so their covariance has a near-zero
@@ -158,12 +165,14 @@ class _SpokesAndRims:
     rotations, so ``h_ij`` collects a third of ``g_ti`` over the triangles at both i and j).
 
     triangles: ``(m, 3)`` int over n vertices; weights: ``(m, 3)`` half cotangents (the weight of the
-    edge opposite each corner); rest_t: ``(3, n)`` rest positions. Holds ``ring``: the CSR arrays
+    edge opposite each corner); rest_t: ``(3, n)`` rest positions; right_scale: a factor of the ``h``;
+    extra_right: None, or ``(rows (e,), cols (e,), values (3, e))`` added to the ``h`` (pairs within the
+    rings of the rows). Holds ``ring``: the CSR arrays
     ``(n + 1,)`` and ``(r,)`` int32 of each closed ring (sorted); ``covariance_terms`` ``a`` and
     ``right_terms`` ``h``, ``(3, r)`` each, in the ring's order.
     """
 
-    def __init__(self, triangles, weights, rest_t, n):
+    def __init__(self, triangles, weights, rest_t, n, right_scale=1.0, extra_right=None):
         corners = np.asarray(triangles, dtype=np.int64).T  # (3, m)
         weights = np.asarray(weights, dtype=np.float64).T  # (3, m), by corner
         start, end = np.roll(corners, -1, axis=0), np.roll(corners, -2, axis=0)
@@ -179,7 +188,12 @@ class _SpokesAndRims:
         rows = np.repeat(corners[:, None, :], 3, axis=1).ravel()  # owner r, member c, triangle t
         cols = np.repeat(corners[None, :, :], 3, axis=0).ravel()
         covariance = np.repeat(at_corner[:, None, :, :], 3, axis=1).reshape(3, -1)  # a: by member c
-        right = np.repeat(out_of_corner[:, :, None, :], 3, axis=2).reshape(3, -1) / 3.0  # h: by owner r
+        right = np.repeat(out_of_corner[:, :, None, :], 3, axis=2).reshape(3, -1) * (right_scale / 3.0)  # h: by owner
+        if extra_right is not None:  # terms on pairs of the same rings: the pattern stays the covariance's
+            extra_rows, extra_cols, extra_values = extra_right
+            rows, cols = np.concatenate([rows, extra_rows]), np.concatenate([cols, extra_cols])
+            covariance = np.hstack([covariance, np.zeros_like(extra_values)])
+            right = np.hstack([right, extra_values])
         by_axis = [sp.csr_matrix((values, (rows, cols)), shape=(n, n)) for values in (*covariance, *right)]
         for matrix in by_axis:
             matrix.sort_indices()
@@ -200,6 +214,26 @@ class _SpokesAndRims:
         """Return ``(n_f, 3)`` ``b_i = sum_j R_j h_ij`` for the first n_f vertices; rotations ``(3, 3, n)``."""
         h = [matrix[:n_free] for matrix in self._by_axis[3:]]
         return np.stack([sum(h[b] @ rotations[a, b] for b in range(3)) for a in range(3)], axis=1)
+
+
+def _smooth_system(stiffness, mass, rest_t, n_free, smoothness):
+    """Return Smooth ARAP's system matrix and the right side's smoothness terms (Oehri, Herholz and
+    Sorkine-Hornung 2025: ``(1 - l) ARAP + l |K p - R K s|^2`` in the inverse mass, K the stiffness).
+
+    The smoothness term asks each vertex's Laplacian to be its rest Laplacian turned by its rotation,
+    which makes the surface C1 where a free part meets a turned handle instead of creasing there. The
+    system is ``(1 - l) K + l K M^-1 K`` (our bi-Laplacian beside the cotangent matrix) and the right
+    side gains ``l K M^-1 (R_j K s_j)``, linear in the rotations, so it joins the ring terms ``h``.
+    stiffness: ``(n, n)`` K over the used vertices (the free ones first); mass: ``(n,)`` divided by its
+    mean (l then does not depend on the mesh's size); rest_t: ``(3, n)``. Returns the ``(n, n)``
+    system and ``(rows, cols, values (3, e))`` for the free rows.
+    """
+    to_mass = (stiffness @ sp.diags(1.0 / mass)).tocsr()  # K M^-1
+    system = ((1.0 - smoothness) * stiffness + smoothness * (to_mass @ stiffness)).tocsr()
+    laplacians = stiffness @ rest_t.T  # (n, 3) K s
+    free_rows = to_mass[:n_free].tocoo()
+    values = smoothness * free_rows.data * laplacians[free_rows.col].T  # (3, e): l (K M^-1)_ij (K s)_j
+    return system, (free_rows.row, free_rows.col, values)
 
 
 def _fixed_in_reach(triangles, free, fixed, n):

@@ -11,9 +11,11 @@ Two options go past the course, both off by default (then the method is the cour
   smaller than about L are smoothed away and long free parts no longer collapse onto their axis.
   B' is the course's B' plus the offset from the course's B to this one, turned by the handles'
   rotations blended with the basis's weights (``smooth_rest``): still one product per move.
-- ``rotations="rigid"``: the result is refined by as-rigid-as-possible steps (``arap``) that keep S,
-  details and all, as rigid as possible, starting from the handles' rotations blended with the
-  basis's weights: bends and twists turn the surface like a rod instead of shearing or pinching it.
+- ``rotations="rigid"``: the result is refined by as-rigid-as-possible steps (``arap``: spokes and
+  rims, with Smooth ARAP's smoothness term) that keep S, details and all, as rigid as possible,
+  starting from the handles' rotations blended with the basis's weights: bends and twists turn the
+  surface like a rod instead of shearing or pinching it, and a grabbed handle stretches its
+  surroundings instead of folding them.
   The smooth deformed stage B' is the same refinement of B.
 """
 
@@ -41,10 +43,14 @@ STAGES = ("rest", "smooth", "smooth_deformed", "result")
 ROTATIONS = ("linear", "rigid")
 
 #: As-rigid-as-possible steps per rigid move.
-RIGID_ITERATIONS = 10
+RIGID_ITERATIONS = 8
 
-#: The solver of the rigid steps, which solve ten times per move: cholespy's solve is 2.7 times
-#: faster than cvxopt's at 160k vertices (21 against 58 ms for three columns), its factor slower.
+#: The weight of Smooth ARAP's smoothness term in the rigid steps (``arap._smooth_system``): the
+#: benchmark's turned handles stretch less with it, at the cost of a factor with the bi-Laplacian's fill.
+RIGID_SMOOTHNESS = 0.1
+
+#: The solver of the rigid steps, which solve once a step: cholespy's solve is faster than cvxopt's
+#: (see the benchmarks), its factor slower.
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 
@@ -55,7 +61,8 @@ class Deformer:
     handle_ids: ``(n,)`` int, -1 for a free vertex, ``0..H-1`` for the handle it belongs to;
     detail_size: L >= 0 in the mesh's units, 0 for the course's B (see the module);
     rotations: ``"linear"`` (the course) or ``"rigid"``, the default of ``deform``;
-    rigid_iterations: as-rigid-as-possible steps per rigid move;
+    rigid_iterations: as-rigid-as-possible steps per rigid move; rigid_smoothness: the weight l in
+    [0, 1) of Smooth ARAP's term in them (0: plain spokes-and-rims ARAP);
     progress: optional callable taking the fraction of the bind done, in [0, 1];
     n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex).
     Everything runs in double precision (a float32 move was no faster, and lost the frames of thin
@@ -75,6 +82,7 @@ class Deformer:
         detail_size=0.0,
         rotations="linear",
         rigid_iterations=RIGID_ITERATIONS,
+        rigid_smoothness=RIGID_SMOOTHNESS,
         progress=None,
         n_handles=None,
     ):
@@ -85,6 +93,9 @@ class Deformer:
         self.rigid_iterations = int(rigid_iterations)
         if self.rigid_iterations < 0:
             raise ValueError(f"The rigid iterations must be 0 or more, not {rigid_iterations}.")
+        self.rigid_smoothness = float(rigid_smoothness)
+        if not 0.0 <= self.rigid_smoothness < 1.0:
+            raise ValueError(f"The rigid smoothness must be at least 0 and below 1, not {rigid_smoothness}.")
         self._rest, self.triangles = check_mesh(vertices, triangles)
         self._rest.flags.writeable = False
         self._rest_t = np.ascontiguousarray(self._rest.T)
@@ -313,6 +324,8 @@ class Deformer:
                 shared.factor
                 if shared is not None
                 else lambda matrix: _factor_with_fallback(matrix, self.warnings, backend=SOLVE_HEAVY_BACKEND),
+                mass=self._operators.mass,
+                smoothness=self.rigid_smoothness,
             )
             self.timings[f"rigid {surface}"] = time.perf_counter() - started
         return self._rigid[surface]
