@@ -19,7 +19,7 @@ find_python = $(or $(shell { python$(1) -c 'import sys; print(sys.executable)' |
 help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
-	@echo "make bench     against Laplacian Deform: quality table and pictures, then speed table and plot, into out/bench/"
+	@echo "make bench     against Laplacian Deform (and libigl ARAP on real meshes): quality tables and pictures, then speed, into out/bench/"
 	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
 	@echo "make test-fast lint and the suite without the tests marked slow (the install test, the 640k mesh)"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
@@ -49,6 +49,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks.bench_quality --out out/bench
+	$(PY) -m benchmarks.bench_real --out out/bench
 	$(PY) -m benchmarks.bench_vs_laplacian --out out/bench
 
 package: $(STAMP)

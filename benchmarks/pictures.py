@@ -80,26 +80,30 @@ def survey_markdown(rows):
     return "\n".join(lines)
 
 
-def large_motion_pictures(results, out_dir):
-    """One sheet per case of ``bench_quality``: rest, the course, the defaults, Laplacian Deform (3 it).
+#: The methods the large-motion sheets show beside the rest shape, with their labels.
+LARGE_MOTION_SHOWN = {
+    "ours: course (detail 0, Linear)": "the course",
+    "ours: defaults (Auto, Rigid)": "ours, defaults",
+    laplacian_name(3): "Laplacian Deform, 3 it",
+}
 
-    results: ``[(case, {method: row with "positions" and "largest"})]``; writes ``large_motion_<case>.png``.
+
+def large_motion_pictures(results, out_dir, shown=None, prefix="large_motion"):
+    """One sheet per case: the rest shape and each method of ``shown`` (``LARGE_MOTION_SHOWN`` by default).
+
+    results: ``[(case, {method: row with "positions" and "largest"})]``; writes ``<prefix>_<case>.png``.
     """
     from scripts import render
 
-    shown = {
-        "ours: course (detail 0, Linear)": "the course",
-        "ours: defaults (Auto, Rigid)": "ours, defaults",
-        laplacian_name(3): "Laplacian Deform, 3 it",
-    }
+    shown = LARGE_MOTION_SHOWN if shown is None else shown
     for index, (case, rows) in enumerate(results):
         ob = measure.new_mesh_object(f"picture {index}", case.vertices, case.triangles)
         shapes = [case.vertices] + [rows[method]["positions"] for method in shown]
         labels = ["rest S"]
         labels += [f"{name}\nlargest stretch {rows[method]['largest']:.2f}" for method, name in shown.items()]
-        paths = [out_dir / "frames" / f"quality_case{index}_{k}.png" for k in range(len(shapes))]
+        paths = [out_dir / "frames" / f"{prefix}_case{index}_{k}.png" for k in range(len(shapes))]
         render.render_positions(ob, shapes, paths, resolution=(360, 360))
-        slug = case.mesh.split(" (")[0].replace(" ", "_")
-        sheet = render.contact_sheet(paths, labels, out_dir / f"large_motion_{slug}.png", title=case.mesh)
+        slug = case.mesh.split(" (")[0].replace(",", "").replace(" ", "_")
+        sheet = render.contact_sheet(paths, labels, out_dir / f"{prefix}_{slug}.png", title=case.mesh)
         measure.remove_objects([ob])
         print(f"picture {sheet}", flush=True)

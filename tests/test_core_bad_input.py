@@ -185,3 +185,17 @@ def test_a_bad_out_array_is_one_sentence_not_a_crash(woody, out, message):
         out.flags.writeable = False
     with pytest.raises(ValueError, match=message):
         deformer.deform(lift(), out=out)
+
+
+@pytest.mark.parametrize("options", [{}, {"detail_size": 0.3, "rotations": "rigid"}])
+def test_every_vertex_in_a_handle_moves_each_region_with_its_handle(options):
+    """No free vertex is left to solve for: no frame to choose, no system to factor, and no crash."""
+    from benchmarks.cases import bumpy_tube, rotation_about
+
+    vertices, triangles = bumpy_tube(around=16, length=2.0)
+    ids = np.where(vertices[:, 2] < 1.0, 0, 1)
+    transforms = np.stack([np.eye(4), rotation_about((0.0, 0.0, 2.0), (1.0, 0.0, 0.0), 40.0)])
+    deformed = Deformer(vertices, triangles, ids, **options).deform(transforms)
+    np.testing.assert_array_equal(deformed[ids == 0], vertices[ids == 0])
+    top = vertices[ids == 1] @ transforms[1, :3, :3].T + transforms[1, :3, 3]
+    np.testing.assert_allclose(deformed[ids == 1], top, atol=1e-12)

@@ -18,6 +18,8 @@ def longest_projected_neighbour(positions_t, normals, edge_i, edge_j, vertices):
     edge_i, edge_j: ``(e,)`` directed one-ring edges sorted by i then j (``topology.directed_edges``),
     every vertex of ``vertices`` having at least one. Ties go to the lowest neighbour index.
     """
+    if len(vertices) == 0:  # every vertex in a handle: no frame to choose
+        return np.zeros(0, dtype=edge_j.dtype)
     row_of = np.full(positions_t.shape[1], -1, dtype=np.int64)
     row_of[vertices] = np.arange(len(vertices))
     keep = row_of[edge_i] >= 0

@@ -1,0 +1,139 @@
+"""Real meshes pulled and turned: Detail Deform against libigl's ARAP and Laplacian Deform.
+
+Run: ``.venv/bin/python -m benchmarks.bench_real [--out out/bench] [--skip-pictures]``.
+
+For every scene of ``benchmarks.real_cases.real_cases`` (libigl's tutorial knight and head with their
+selections, the armadillo and the course's hand grabbed and pulled or turned), in one bpy process:
+ours through the operators in the three settings of ``bench_quality`` (the course, Auto + Linear as
+Live Edit previews it, the defaults), Laplacian Deform with Hooks (1 and 3 iterations), and libigl's
+ARAP (``igl.ARAPData``: its default spokes-and-rims energy, 10 iterations, the same hard
+constraints, started from the rest shape). The same measures as the quality table: largest / 99th /
+1st percentile edge-length ratio, folded triangles beyond the rest mesh's, handle miss.
+
+Outputs in ``--out``: ``real.md`` (machine, date, the table and the acceptance figures), ``real.json``
+and one picture per scene, ``real_<scene>.png`` (rest, Auto + Linear, the defaults, libigl's ARAP,
+Laplacian Deform 3 iterations).
+"""
+
+import argparse
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import measure, pictures, report
+from .bench_quality import compact_markdown, measure_case
+from .measure import laplacian_name
+from .real_cases import real_cases
+
+IGL_ARAP = "libigl ARAP (10 it)"
+DEFAULTS = "ours: defaults (Auto, Rigid)"
+
+
+def igl_arap(case, iterations=10):
+    """Return libigl's ARAP of the case at its full pose, ``(n, 3)``: default energy, rest start."""
+    import igl
+
+    vertices = np.ascontiguousarray(case.vertices, dtype=np.float64)
+    handles, targets = case.all_targets()
+    data = igl.ARAPData()
+    data.max_iter = iterations
+    igl.arap_precomputation(vertices, case.triangles.astype(np.int64), 3, handles.astype(np.int32), data)
+    start = vertices.copy()
+    start[handles] = targets
+    return igl.arap_solve(np.ascontiguousarray(targets), data, start)
+
+
+def measure_scene(case):
+    """Return ``{method: row}``: the quality benchmark's rows and libigl's ARAP."""
+    from deform_addon.core.quality import measure as measure_quality
+
+    rows = measure_case(case)
+    handles, targets = case.all_targets()
+    started = time.perf_counter()
+    positions = igl_arap(case)
+    elapsed = 1e3 * (time.perf_counter() - started)
+    quality = measure_quality(case.vertices, positions, case.triangles, handles, targets)
+    rows[IGL_ARAP] = {
+        "largest": quality.largest,
+        "p99": quality.p99,
+        "p1": quality.p1,
+        "folded": quality.folded,
+        "handle_miss": quality.handle_miss,
+        "update_ms": elapsed,
+        "positions": positions,
+    }
+    return rows
+
+
+def verdicts(results):
+    """The real-mesh issue's acceptance figures: the defaults against libigl's ARAP and the peers' folds."""
+    lines = []
+    for case, rows in results:
+        ours, arap = rows[DEFAULTS], rows[IGL_ARAP]
+        fewest = min(arap["folded"], *(rows[laplacian_name(i)]["folded"] for i in (1, 3)))
+        lines.append(
+            f"- {case.mesh}: largest x{ours['largest'] / arap['largest']:.2f} of libigl's ARAP (<= 1.25), 99th"
+            f" x{ours['p99'] / arap['p99']:.2f} (<= 1.10), folded {ours['folded']} vs the peers' fewest {fewest}"
+            f" (<= +2), miss {ours['handle_miss']:.1e} of the diagonal (<= 1e-5)"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser.add_argument("--skip-pictures", action="store_true")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    bpy = measure.load_blender()
+    measure.enable_extension()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    machine = report.machine_description()
+    started = time.perf_counter()
+    results = []
+    for case in real_cases():
+        rows = measure_scene(case)
+        results.append((case, rows))
+        for method, row in rows.items():
+            print(
+                f"{case.mesh} | {method}: largest {row['largest']:.2f} p99 {row['p99']:.2f} "
+                f"folded {row['folded']} miss {row['handle_miss']:.1e}",
+                flush=True,
+            )
+    if not args.skip_pictures:
+        shown = {
+            "ours: Auto detail size, Linear": "Auto, Linear",
+            DEFAULTS: "ours, defaults",
+            IGL_ARAP: "libigl ARAP",
+            laplacian_name(3): "Laplacian Deform, 3 it",
+        }
+        pictures.large_motion_pictures(results, args.out, shown=shown, prefix="real")
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        f"# Real meshes pulled and turned ({stamp}, {time.perf_counter() - started:.0f} s)",
+        "",
+        f"Machine: {machine}.",
+        "",
+        "Largest / 99th / 1st percentile edge-length ratio, folded triangles beyond the rest mesh's:",
+        "",
+        compact_markdown(results),
+        "",
+        verdicts(results),
+    ]
+    (args.out / "real.md").write_text("\n".join(lines) + "\n")
+    plain = [
+        {"case": case.mesh, "vertices": case.n_vertices, "method": method}
+        | {k: v for k, v in row.items() if k != "positions"}
+        for case, rows in results
+        for method, row in rows.items()
+    ]
+    (args.out / "real.json").write_text(json.dumps({"machine": machine, "date": stamp, "real": plain}, indent=1))
+    print("\n".join(lines))
+    print(f"wrote {args.out / 'real.md'}")
+
+
+if __name__ == "__main__":
+    main()

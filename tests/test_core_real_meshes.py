@@ -1,0 +1,67 @@
+"""Rigid on real meshes: a grabbed handle stretches its surroundings like libigl's ARAP, never folds them.
+
+The scenes are ``benchmarks.real_cases.other_real_cases``: real meshes nobody here made, pulled the
+way an artist pulls a handle, and not the scenes of the benchmark's table (against tuning to them).
+libigl's ARAP (its default spokes-and-rims energy, 10 iterations from rest) is run on the same
+constraints as the reference.
+"""
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_real import igl_arap
+from benchmarks.real_cases import other_real_cases, read_dmat, surface_region
+from deform_addon.core import Deformer
+from deform_addon.core.quality import measure
+from deform_addon.core.smooth_rest import default_detail_size
+
+SCENES = {case.mesh: case for case in other_real_cases()}
+
+
+def quality(case, positions):
+    handles, targets = case.all_targets()
+    return measure(case.vertices, positions, case.triangles, handles, targets)
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_the_defaults_pull_a_real_mesh_as_well_as_libigls_arap(name):
+    case = SCENES[name]
+    size = default_detail_size(case.vertices, case.triangles)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
+    ours = quality(case, deformer.deform(case.pose))
+    reference = quality(case, igl_arap(case))
+    assert ours.largest <= 1.25 * reference.largest
+    assert ours.p99 <= 1.10 * reference.p99
+    assert ours.folded <= reference.folded + 2
+    assert ours.handle_miss <= 1e-12
+
+
+def test_spokes_alone_would_fold_where_the_rims_do_not():
+    """The energy is what keeps a pull from folding: the same pull through the Linear preview, which
+    has no rotations fitted at all, folds more than the defaults do."""
+    case = SCENES["camel head (course), snout pulled"]
+    size = default_detail_size(case.vertices, case.triangles)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
+    rigid = quality(case, deformer.deform(case.pose))
+    linear = quality(case, deformer.deform(case.pose, rotations="linear"))
+    assert rigid.folded == 0
+    assert rigid.largest < linear.largest
+
+
+def test_a_dmat_selection_reads_as_one_id_per_vertex(tmp_path):
+    path = tmp_path / "selection.dmat"
+    path.write_text("1 4\n-1\n0\n2\n1\n")
+    np.testing.assert_array_equal(read_dmat(path), [-1, 0, 2, 1])
+
+
+def test_a_surface_region_follows_the_edges_not_the_straight_line():
+    """Two parallel strips 0.1 apart, joined only at one end: a region grown 0.5 from the free end of
+    one strip stays on it, where a ball of that radius would take the other strip too."""
+    xs = np.linspace(0.0, 1.0, 11)
+    top = np.stack([xs, np.zeros(11), np.zeros(11)], axis=1)
+    bottom = np.stack([xs, np.full(11, 0.1), np.zeros(11)], axis=1)
+    vertices = np.vstack([top, bottom])
+    strip_edges = [[i, i + 1, i + 1] for i in range(10)] + [[i + 11, i + 12, i + 12] for i in range(10)]
+    joint = [[0, 1, 11], [1, 12, 11]]
+    region = surface_region(vertices, np.array(strip_edges + joint), seed=10, radius=0.45)
+    assert region[6:11].all() and not region[11:].any()
