@@ -138,21 +138,18 @@ def budget_markdown(rows):
     return "\n".join(lines)
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench"))
-    parser.add_argument("--skip-budgets", action="store_true", help="only the quality table")
-    parser.add_argument("--skip-pictures", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+def run_cases(cases, measure_one):
+    """Measure every case in a fresh bpy session with the extension enabled, printing each row.
+
+    measure_one: ``case -> {method: row}``. Returns ``(machine description, [(case, rows)])``.
+    """
     bpy = measure.load_blender()
     measure.enable_extension()
     bpy.ops.wm.read_homefile(use_empty=True)
     machine = report.machine_description()
-    started = time.perf_counter()
     results = []
-    for case in quality_cases():
-        rows = measure_case(case)
+    for case in cases:
+        rows = measure_one(case)
         results.append((case, rows))
         for method, row in rows.items():
             print(
@@ -160,6 +157,18 @@ def main(argv=None):
                 f"folded {row['folded']} miss {row['handle_miss']:.1e} {row['update_ms']:.0f} ms",
                 flush=True,
             )
+    return machine, results
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser.add_argument("--skip-budgets", action="store_true", help="only the quality table")
+    parser.add_argument("--skip-pictures", action="store_true")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    machine, results = run_cases(quality_cases(), measure_case)
     budget_rows = [] if args.skip_budgets else budgets()
     if not args.skip_pictures:
         pictures.large_motion_pictures(results, args.out)

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import measure, pictures, report
-from .bench_quality import compact_markdown, measure_case
+from . import pictures
+from .bench_quality import compact_markdown, measure_case, run_cases
 from .measure import laplacian_name
 from .real_cases import real_cases
 
@@ -88,21 +88,8 @@ def main(argv=None):
     parser.add_argument("--skip-pictures", action="store_true")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    bpy = measure.load_blender()
-    measure.enable_extension()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    machine = report.machine_description()
     started = time.perf_counter()
-    results = []
-    for case in real_cases():
-        rows = measure_scene(case)
-        results.append((case, rows))
-        for method, row in rows.items():
-            print(
-                f"{case.mesh} | {method}: largest {row['largest']:.2f} p99 {row['p99']:.2f} "
-                f"folded {row['folded']} miss {row['handle_miss']:.1e}",
-                flush=True,
-            )
+    machine, results = run_cases(real_cases(), measure_scene)
     if not args.skip_pictures:
         shown = {
             "ours: Auto detail size, Linear": "Auto, Linear",

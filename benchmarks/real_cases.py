@@ -121,18 +121,25 @@ def armadillo_head_case():
     return grab_case("armadillo, head pulled sideways", vertices, triangles, _armadillo_feet(vertices), face, pose)
 
 
+def end_grab_case(name, mesh, tip_radius, fixed_fraction, offset_axis, offset):
+    """A course mesh held at the low end of its longest axis (``fixed_fraction`` of its length), the
+    region within ``tip_radius`` diagonals of its far tip moved by ``offset`` diagonals along
+    ``offset_axis`` (0: the axis after the longest one, 1: the shortest axis)."""
+    vertices, triangles = course_mesh(mesh)
+    size = diagonal(vertices)
+    extent = np.ptp(vertices, axis=0)
+    axis = int(np.argmax(extent))
+    low, high = vertices[:, axis].min(), vertices[:, axis].max()
+    held = vertices[:, axis] < low + fixed_fraction * (high - low)
+    tip = surface_region(vertices, triangles, int(np.argmax(vertices[:, axis])), tip_radius * size)
+    move = np.zeros(3)
+    move[(axis + 1) % 3 if offset_axis == 0 else int(np.argmin(extent))] = offset * size
+    return grab_case(name, vertices, triangles, held, tip, translations(move)[0])
+
+
 def hand_finger_case():
     """The course's hand, wrist fixed, the tip of the longest finger pulled out of the palm's plane."""
-    vertices, triangles = course_mesh("hand")
-    size = diagonal(vertices)
-    axis = int(np.argmax(np.ptp(vertices, axis=0)))
-    low, high = vertices[:, axis].min(), vertices[:, axis].max()
-    wrist = vertices[:, axis] < low + 0.08 * (high - low)
-    tip = surface_region(vertices, triangles, int(np.argmax(vertices[:, axis])), 0.05 * size)
-    normal_axis = int(np.argmin(np.ptp(vertices, axis=0)))
-    offset = np.zeros(3)
-    offset[normal_axis] = 0.15 * size
-    return grab_case("hand (course), fingertip pulled", vertices, triangles, wrist, tip, translations(offset)[0])
+    return end_grab_case("hand (course), fingertip pulled", "hand", 0.05, 0.08, 1, 0.15)
 
 
 def armadillo_turn_case():
@@ -160,15 +167,7 @@ def real_cases():
 
 def camel_case():
     """The course's camel head, its neck's cut fixed, the snout pulled down by 15% of the diagonal."""
-    vertices, triangles = course_mesh("camel_head")
-    size = diagonal(vertices)
-    axis = int(np.argmax(np.ptp(vertices, axis=0)))
-    low, high = vertices[:, axis].min(), vertices[:, axis].max()
-    neck = vertices[:, axis] < low + 0.1 * (high - low)
-    snout = surface_region(vertices, triangles, int(np.argmax(vertices[:, axis])), 0.07 * size)
-    offset = np.zeros(3)
-    offset[(axis + 1) % 3] = -0.15 * size
-    return grab_case("camel head (course), snout pulled", vertices, triangles, neck, snout, translations(offset)[0])
+    return end_grab_case("camel head (course), snout pulled", "camel_head", 0.07, 0.1, 0, -0.15)
 
 
 def other_real_cases():
