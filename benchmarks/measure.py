@@ -139,21 +139,27 @@ def new_mesh_object(name, vertices, triangles):
     return blender_session.mesh_object(name, vertices, triangles)
 
 
+def moving_handles(case):
+    """Return the handles whose pose is not the identity (the others are held, with no Empty)."""
+    return [h for h in range(case.n_handles) if not np.allclose(case.pose[h], np.eye(4))]
+
+
 def rigged_object(case, name):
     """A mesh object for the case with one vertex group per handle ("handle <h>") and an Empty at the
-    centroid of each moving handle; returns (object, [None, Empty 1, ...], [None, bind matrix 1, ...])."""
+    centroid of each moving handle; returns (object, Empties by handle, bind matrices by handle), None
+    for a held handle."""
     ob = new_mesh_object(name, case.vertices, case.triangles)
-    empties, binds = [None], [None]
+    empties, binds = [None] * case.n_handles, [None] * case.n_handles
     for h in range(case.n_handles):
         group = ob.vertex_groups.new(name=f"handle {h}")
         group.add(np.flatnonzero(case.handle_ids == h).tolist(), 1.0, "REPLACE")
-        if h:
-            empty = bpy.data.objects.new(f"{name} empty {h}", None)
-            bpy.context.scene.collection.objects.link(empty)
-            empty.location = case.vertices[case.handle_ids == h].mean(axis=0)
-            empties.append(empty)
+    for h in moving_handles(case):
+        empty = bpy.data.objects.new(f"{name} empty {h}", None)
+        bpy.context.scene.collection.objects.link(empty)
+        empty.location = case.vertices[case.handle_ids == h].mean(axis=0)
+        empties[h] = empty
     bpy.context.view_layer.update()
-    binds += [empty.matrix_world.copy() for empty in empties[1:]]
+    binds = [None if empty is None else empty.matrix_world.copy() for empty in empties]
     return ob, empties, binds
 
 
@@ -161,8 +167,9 @@ def pose_empties(empties, binds, transforms):
     """Place each Empty so that its motion from bind, E @ E_bind^-1, is its handle's transform."""
     from mathutils import Matrix
 
-    for h in range(1, len(empties)):
-        empties[h].matrix_world = Matrix(transforms[h].tolist()) @ binds[h]
+    for h, empty in enumerate(empties):
+        if empty is not None:
+            empty.matrix_world = Matrix(transforms[h].tolist()) @ binds[h]
 
 
 def evaluated_positions(ob):
@@ -280,7 +287,7 @@ def measure_laplacian(case, iterations, moves, keep_result=False, on_bind=None):
         ob, empties, binds = rigged_object(case, f"lap {case.n_vertices} {case.n_handles} {iterations}")
         anchors = ob.vertex_groups.new(name="anchors")
         anchors.add(np.flatnonzero(case.handle_ids >= 0).tolist(), 1.0, "REPLACE")
-        for h in range(1, case.n_handles):
+        for h in moving_handles(case):
             hook = ob.modifiers.new(f"hook {h}", "HOOK")
             hook.object, hook.vertex_group = empties[h], f"handle {h}"
             hook.matrix_inverse = empties[h].matrix_world.inverted() @ ob.matrix_world
