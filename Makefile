@@ -20,7 +20,7 @@ help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
 	@echo "make bench     against Laplacian Deform: quality table and pictures, then speed table and plot, into out/bench/"
-	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
+	@echo "make package   fetch the wheels, validate and build one extension zip per Blender range and platform into dist/"
 	@echo "make test-fast lint and the suite without the tests marked slow (the install test, the 640k mesh)"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
 	@echo "make test-blender-5.3  the suite on Blender 5.3's bpy module (in .venv-5.3, Python 3.13)"

@@ -1,15 +1,27 @@
-"""Build the Detail Deform extension: one zip per platform in dist/, with the solver wheels bundled.
+"""Build the Detail Deform extension: one zip per Blender range and platform in dist/, wheels bundled.
 
     make package            (= python -m scripts.package --dist dist)
 
+Each zip carries the wheels of one Python only, so ``BUILDS`` cuts the Blender versions by their Python:
+
+    detail_deform-<version>-blender4.2-5.0-<platform>.zip        Python 3.11 (cp311), Blender 4.2 to 5.0:
+        linux_x64, windows_x64, macos_arm64, macos_x64 (Intel Macs: Blender 4.5 LTS is their last)
+    detail_deform-<version>-blender5.1-and-later-<platform>.zip  Python 3.13 (cp313), Blender 5.1 on:
+        linux_x64, windows_x64, macos_arm64
+
+Each range's manifest says ``blender_version_min`` and ``blender_version_max`` (exclusive), so Blender
+and its extensions platform refuse or skip the other range's zip. One zip with both Pythons' wheels was
+278 MB on Linux, mostly two llvmlites; one range is at most 140 MB (CONTRIBUTING.md, "Packaging").
+
 Steps, each skipped when already done:
 1. ``pip download`` the wheels of scipy, libigl, cvxopt, cholespy, numba and llvmlite (never numpy:
-   Blender ships it) for every platform and for both Pythons Blender uses (3.11: Blender 4.2 to 5.0;
-   3.13: Blender 5.1 on; Intel macOS only 3.11: Blender 4.5 is its last release) into wheels/. What
-   pip chose is remembered in wheels/.resolved.json, so a re-run asks no index.
-2. Write that exact list into ``wheels = [...]`` of blender_manifest.toml (between its BEGIN/END marks).
-3. ``blender_ext.py validate`` and ``blender_ext.py build --split-platforms`` (Blender's own tool, from the
-   bpy module of this interpreter); Blender puts each platform's wheels and ``platforms`` into its zip.
+   Blender ships it) for every build's Python and platforms into wheels/. What pip chose is remembered in
+   wheels/.resolved.json, so a re-run asks no index.
+2. Per build, stage the shipped files (hard links) with a manifest of its own: blender_manifest.toml plus
+   its range, ``platforms`` and ``wheels``. The source manifest holds what all builds share.
+3. ``blender_ext.py validate`` and ``blender_ext.py build --split-platforms`` on each stage (Blender's own
+   tool, from the bpy module of this interpreter); Blender puts each platform's wheels into its zip.
+4. Fail when a zip is over ``MAX_ZIP_BYTES`` (200 MB), so the next dependency cannot grow it unnoticed.
 
 Pins: the cp311 wheels use requirements-blender-4.2.txt (they must load beside Blender 4.2's numpy 1.24.3,
 so scipy 1.15.3 there); the cp313 wheels use requirements.txt (scipy 1.17.1). Any failure prints one
@@ -19,12 +31,19 @@ line ``package: error: ...`` and exits with 2.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import importlib.util
+import itertools
 import json
+import os
 import re
+import shutil
 import subprocess
 import sys
+import tempfile
 import tomllib
+import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,18 +55,63 @@ RESOLVED = WHEELS / ".resolved.json"
 # What the extension bundles (distribution names as pip and requirements files spell them).
 BUNDLED = ("scipy", "libigl", "cvxopt", "cholespy", "numba", "llvmlite")
 
-# Python of the Blender versions served -> the requirements file whose pins its wheels take.
-PYTHONS = {
-    "3.11": "requirements-blender-4.2.txt",
-    "3.13": "requirements.txt",
-}
+#: The largest zip allowed (bytes): every artist downloads it, and an upload limit must not be near.
+MAX_ZIP_BYTES = 200 * 10**6
+
+
+@dataclass(frozen=True)
+class Build:
+    """One Blender range: the Python its Blenders run, the pins of its wheels, the platforms it serves."""
+
+    name: str  # in the zip's name: <id>-<version>-<name>-<platform>.zip
+    python: str
+    requirements: str
+    blender_min: str
+    blender_max: str | None  # exclusive, as blender_version_max; None: no upper bound
+    platforms: tuple[str, ...]
+
+    @property
+    def label(self) -> str:
+        """The range as a person reads it: ``Blender 4.2 to 5.0``, ``Blender 5.1 and later``."""
+        low = _short_version(self.blender_min)
+        if self.blender_max is None:
+            return f"Blender {low} and later"
+        major, minor, _patch = (int(part) for part in self.blender_max.split("."))
+        # blender_version_max is exclusive: below 5.1.0 is "to 5.0", below 5.0.0 "to 4.x".
+        high = f"{major}.{minor - 1}" if minor > 0 else f"{major - 1}.x"
+        return f"Blender {low} to {high}"
+
+    def serves(self, blender_version: tuple[int, ...]) -> bool:
+        """Whether Blender ``(major, minor, patch)`` installs this build (as Blender compares them)."""
+        version = tuple(blender_version[:3])
+        if version < _version_tuple(self.blender_min):
+            return False
+        return self.blender_max is None or version < _version_tuple(self.blender_max)
+
+
+#: Oldest range first; each range's max is the next one's min. Blender 5.1 moved to Python 3.13.
+#: Intel Macs: Blender 4.5 LTS is their last, so no Blender there has 3.13 (nor numba a wheel for it).
+BUILDS = (
+    Build(
+        name="blender4.2-5.0",
+        python="3.11",
+        requirements="requirements-blender-4.2.txt",
+        blender_min="4.2.0",
+        blender_max="5.1.0",
+        platforms=("linux-x64", "macos-arm64", "macos-x64", "windows-x64"),
+    ),
+    Build(
+        name="blender5.1-and-later",
+        python="3.13",
+        requirements="requirements.txt",
+        blender_min="5.1.0",
+        blender_max=None,
+        platforms=("linux-x64", "macos-arm64", "windows-x64"),
+    ),
+)
 
 # Blender platform -> pip platform tags, oldest first: pip prefers a tag listed earlier, so each package
 # gets its most widely compatible wheel (macOS tags are expanded by pip down to older releases).
-#: Platforms whose Blender releases run only some of PYTHONS: Blender 4.5 LTS is the last for Intel
-#: Macs, so no Blender there has Python 3.13 (and numba has no Intel macOS wheel for it).
-PLATFORM_PYTHONS = {"macos-x64": ("3.11",)}
-
 PLATFORMS = {
     "linux-x64": ["manylinux_2_17_x86_64", "manylinux2014_x86_64", "manylinux_2_28_x86_64"],
     "windows-x64": ["win_amd64"],
@@ -55,15 +119,45 @@ PLATFORMS = {
     "macos-x64": ["macosx_10_9_x86_64", "macosx_10_13_x86_64"] + [f"macosx_{v}_0_x86_64" for v in (11, 12, 13, 14, 15)],
 }
 
-BEGIN_MARK = "# BEGIN wheels: written by scripts/package.py (make package); change the pins, not this list."
-END_MARK = "# END wheels"
-
-# Top-level names that never go into the zip (mirrors [build] paths_exclude_pattern; used for staleness).
-_NOT_SHIPPED = {"tests", "benchmarks", "scripts", "sample_blends", "data", "out", "dist", "wheels", "Makefile"}
+# Keys of the source manifest that package.py writes per build; the source must not set them.
+_PER_BUILD_KEYS = ("blender_version_max", "platforms", "wheels")
 
 
 class PackageError(Exception):
     """One-line failure shown to the user."""
+
+
+def check_builds(builds=BUILDS) -> None:
+    """``builds`` cover one run of Blender versions, oldest first, without overlap (a Blender gets one zip).
+
+    Blender's tool only warns when two zips of one id overlap; an overlap would hand a Blender either one.
+    """
+    for older, newer in itertools.pairwise(builds):
+        if older.blender_max is None or _version_tuple(older.blender_max) != _version_tuple(newer.blender_min):
+            raise PackageError(f"build {older.name} must end (blender_max) where {newer.name} starts")
+    for build in builds:
+        if build.blender_max is not None and _version_tuple(build.blender_max) <= _version_tuple(build.blender_min):
+            raise PackageError(f"build {build.name} ends before it starts")
+        unknown = [p for p in build.platforms if p not in PLATFORMS]
+        if unknown:
+            raise PackageError(f"build {build.name} names unknown platforms {', '.join(unknown)}")
+
+
+def _version_tuple(version: str) -> tuple[int, int, int]:
+    return tuple(int(part) for part in version.split("."))
+
+
+def _short_version(version: str) -> str:
+    major, minor, patch = _version_tuple(version)
+    return f"{major}.{minor}" if patch == 0 else version
+
+
+def build_for_blender(blender_version: tuple[int, ...]) -> Build:
+    """The build that Blender ``(major, minor, patch)`` gets (the one whose range holds it)."""
+    for build in BUILDS:
+        if build.serves(blender_version):
+            return build
+    raise PackageError(f"no build serves Blender {'.'.join(map(str, blender_version[:3]))}")
 
 
 def read_pins(requirements: Path) -> dict[str, str]:
@@ -139,66 +233,127 @@ def _pip_download(python: str, platform: str, reqs: list[str]) -> list[str]:
     return sorted(files)
 
 
-def resolve_wheels(platforms=None, log=print) -> list[tuple[str, str, str]]:
-    """Make sure every wheel is in wheels/; return sorted ``(platform, python, filename)``.
+def resolve_wheels(build: Build, platforms=None, log=print) -> list[tuple[str, str]]:
+    """Make sure every wheel of ``build`` is in wheels/; return sorted ``(platform, filename)``.
 
-    A (python, platform) already resolved with the same pins and tags, whose files are all present,
-    costs no pip call.
+    platforms: a subset of the build's (default all of them). A (python, platform) already resolved with
+    the same pins and tags, whose files are all present, costs no pip call.
     """
-    platforms = list(PLATFORMS) if platforms is None else list(platforms)
+    platforms = build.platforms if platforms is None else [p for p in build.platforms if p in platforms]
     WHEELS.mkdir(exist_ok=True)
     resolved = _load_resolved()
+    pins = read_pins(ROOT / build.requirements)
+    reqs = [f"{name}=={pins[name]}" for name in BUNDLED]
+    tag = f"cp{build.python.replace('.', '')}"
     out = []
-    for python, req_file in PYTHONS.items():
-        pins = read_pins(ROOT / req_file)
-        reqs = [f"{name}=={pins[name]}" for name in BUNDLED]
-        for platform in platforms:
-            if python not in PLATFORM_PYTHONS.get(platform, PYTHONS):
-                continue
-            key = f"cp{python.replace('.', '')} {platform} {' '.join(reqs)} {' '.join(PLATFORMS[platform])}"
-            files = resolved.get(key)
-            if not files or not all((WHEELS / f).is_file() for f in files):
-                log(f"package: fetching {len(reqs)} wheels for cp{python.replace('.', '')} {platform}")
-                files = _pip_download(python, platform, reqs)
-                resolved[key] = files
-                RESOLVED.write_text(json.dumps(resolved, indent=1, sort_keys=True) + "\n")
-            out.extend((platform, python, f) for f in files)
+    for platform in platforms:
+        key = f"{tag} {platform} {' '.join(reqs)} {' '.join(PLATFORMS[platform])}"
+        files = resolved.get(key)
+        if not files or not all((WHEELS / f).is_file() for f in files):
+            log(f"package: fetching {len(reqs)} wheels for {tag} {platform}")
+            files = _pip_download(build.python, platform, reqs)
+            resolved[key] = files
+            RESOLVED.write_text(json.dumps(resolved, indent=1, sort_keys=True) + "\n")
+        out.extend((platform, f) for f in files)
     return sorted(set(out))
 
 
-def manifest_text_with_wheels(text: str, wheels: list[tuple[str, str, str]], platforms: list[str]) -> str:
-    """The manifest text with its generated ``platforms``/``wheels`` block replaced (or inserted)."""
-    lines = [BEGIN_MARK, "platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]", "wheels = ["]
+def _source_manifest() -> tuple[str, dict]:
+    """The source manifest's text and data, checked to leave the per-build keys to this script."""
+    try:
+        text = MANIFEST.read_text()
+        data = tomllib.loads(text)
+    except OSError as ex:
+        raise PackageError(f"cannot read blender_manifest.toml: {ex}") from ex
+    except tomllib.TOMLDecodeError as ex:
+        raise PackageError(f"blender_manifest.toml does not parse: {ex}") from ex
+    written = [key for key in _PER_BUILD_KEYS if key in data]
+    if written:
+        raise PackageError(f"blender_manifest.toml sets {', '.join(written)}; scripts/package.py writes them per build")
+    if data.get("blender_version_min") != BUILDS[0].blender_min:
+        raise PackageError(
+            f"blender_manifest.toml's blender_version_min is {data.get('blender_version_min')!r}, "
+            f"but the oldest build of scripts/package.py starts at {BUILDS[0].blender_min!r}"
+        )
+    return text, data
+
+
+def build_manifest_text(text: str, build: Build, wheels: list[tuple[str, str]]) -> str:
+    """The manifest of one build: the source's, with its range and a generated platforms/wheels block."""
+    lines = [f'blender_version_min = "{build.blender_min}"']
+    if build.blender_max is not None:
+        lines.append(f'blender_version_max = "{build.blender_max}"  # exclusive: {build.label}')
+    text, count = re.subn(r"^blender_version_min\s*=.*$", lambda _m: "\n".join(lines), text, count=1, flags=re.M)
+    if count != 1:
+        raise PackageError("blender_manifest.toml has no blender_version_min line")
+    block = [
+        f"# Written by scripts/package.py for {build.label} (Python {build.python}).",
+        "platforms = [" + ", ".join(f'"{p}"' for p in sorted(build.platforms)) + "]",
+        "wheels = [",
+    ]
     last = None
-    for platform, python, filename in wheels:
-        if (platform, python) != last:
-            lines.append(f"  # {platform}, Python {python}")
-            last = (platform, python)
-        lines.append(f'  "./wheels/{filename}",')
-    lines += ["]", END_MARK]
-    block = "\n".join(lines) + "\n"
-    pattern = re.compile(re.escape(BEGIN_MARK) + r".*?" + re.escape(END_MARK) + r"\n?", re.S)
-    if pattern.search(text):
-        return pattern.sub(lambda _m: block, text, count=1)
+    for platform, filename in wheels:
+        if platform != last:
+            block.append(f"  # {platform}")
+            last = platform
+        block.append(f'  "./wheels/{filename}",')
+    block.append("]")
     table = re.search(r"^\[", text, re.M)
     at = table.start() if table else len(text)
-    head = text[:at].rstrip("\n") + "\n\n"
-    return head + block + "\n" + text[at:]
-
-
-def write_manifest(wheels: list[tuple[str, str, str]], platforms=None) -> bool:
-    """Write the wheel list into blender_manifest.toml; True when the file changed."""
-    platforms = sorted(PLATFORMS) if platforms is None else sorted(platforms)
-    text = MANIFEST.read_text()
-    new = manifest_text_with_wheels(text, wheels, platforms)
+    new = text[:at].rstrip("\n") + "\n\n" + "\n".join(block) + "\n\n" + text[at:]
     try:
         tomllib.loads(new)
     except tomllib.TOMLDecodeError as ex:
-        raise PackageError(f"blender_manifest.toml would not parse after writing the wheels: {ex}") from ex
-    if new == text:
-        return False
-    MANIFEST.write_text(new)
-    return True
+        raise PackageError(f"the manifest of {build.name} would not parse: {ex}") from ex
+    return new
+
+
+def _excluded(data: dict):
+    """``(top-level patterns, patterns at any depth)`` of the manifest's ``[build] paths_exclude_pattern``.
+
+    Only the forms used here: ``/name``, ``/name/``, ``/glob*`` (top level) and ``name/`` (anywhere).
+    """
+    top, anywhere = [], []
+    for pattern in data.get("build", {}).get("paths_exclude_pattern", []):
+        if pattern.startswith("/") and "/" not in pattern.strip("/"):
+            top.append(pattern.strip("/"))
+        elif not pattern.startswith("/") and "/" not in pattern.rstrip("/"):
+            anywhere.append(pattern.rstrip("/"))
+    return top, anywhere
+
+
+def shipped_paths(data: dict) -> list[Path]:
+    """Top-level files and folders of the checkout that go into a zip (besides manifest and wheels)."""
+    top, _anywhere = _excluded(data)
+    return sorted(
+        path
+        for path in ROOT.iterdir()
+        if path.name != MANIFEST.name and not any(fnmatch.fnmatchcase(path.name, p) for p in top)
+    )
+
+
+def _link_or_copy(source, target):
+    """Hard-link ``source`` to ``target`` (a stage costs no copy), or copy it across file systems."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
+    return target
+
+
+def _stage(stage: Path, data: dict, manifest_text: str, wheels: list[tuple[str, str]]) -> None:
+    """Fill ``stage`` with what one build's zip holds, as a source folder for ``blender_ext.py build``."""
+    _top, anywhere = _excluded(data)
+    ignore = shutil.ignore_patterns(*anywhere)
+    for path in shipped_paths(data):
+        if path.is_dir():
+            shutil.copytree(path, stage / path.name, ignore=ignore, copy_function=_link_or_copy)
+        else:
+            _link_or_copy(path, stage / path.name)
+    (stage / "wheels").mkdir()
+    for _platform, filename in wheels:
+        _link_or_copy(WHEELS / filename, stage / "wheels" / filename)
+    (stage / MANIFEST.name).write_text(manifest_text)
 
 
 def blender_ext() -> Path:
@@ -223,51 +378,82 @@ def _run_blender_ext(*args: str) -> str:
 
 
 def manifest_id_version() -> tuple[str, str]:
-    data = tomllib.loads(MANIFEST.read_text())
+    _text, data = _source_manifest()
     return data["id"], data["version"]
 
 
-def zip_path(platform: str, dist: Path = DIST) -> Path:
+def zip_path(build: Build, platform: str, dist: Path = DIST) -> Path:
+    """Where ``blender_ext.py build --output-filepath <id>-<version>-<build>.zip`` puts a platform's zip."""
     pkg_id, version = manifest_id_version()
-    return dist / f"{pkg_id}-{version}-{platform.replace('-', '_')}.zip"
+    return dist / f"{pkg_id}-{version}-{build.name}-{platform.replace('-', '_')}.zip"
 
 
-def newest_source_mtime(wheels: list[tuple[str, str, str]] = ()) -> float:
+def newest_source_mtime(data: dict, wheels=()) -> float:
     """Newest modification time of what goes into a zip (the add-on tree, manifest, bundled wheels)."""
+    _top, anywhere = _excluded(data)
     newest = MANIFEST.stat().st_mtime
-    for path in ROOT.iterdir():
-        name = path.name
-        if name.startswith(".") or name in _NOT_SHIPPED or name.startswith("requirements") or name.endswith(".zip"):
-            continue
-        files = [path] if path.is_file() else path.rglob("*")
-        for f in files:
-            if "__pycache__" in f.parts or not f.is_file():
-                continue
-            newest = max(newest, f.stat().st_mtime)
-    for _platform, _python, filename in wheels:
+    for path in shipped_paths(data):
+        for f in [path] if path.is_file() else path.rglob("*"):
+            if f.is_file() and not any(part in anywhere for part in f.relative_to(ROOT).parts):
+                newest = max(newest, f.stat().st_mtime)
+    for filename in wheels:
         newest = max(newest, (WHEELS / filename).stat().st_mtime)
     return newest
 
 
-def ensure_packages(dist: Path = DIST, force: bool = False, log=print) -> dict[str, Path]:
-    """Fetch, list, validate and build; return {platform: zip}. Rebuilds only when a zip is stale."""
-    wheels = resolve_wheels(log=log)
-    if write_manifest(wheels):
-        log("package: wrote the wheel list into blender_manifest.toml")
-    _run_blender_ext("validate", str(ROOT))
-    zips = {platform: zip_path(platform, dist) for platform in sorted(PLATFORMS)}
-    newest = newest_source_mtime(wheels)
-    if not force and all(z.is_file() and z.stat().st_mtime > newest for z in zips.values()):
-        log("package: zips are up to date")
-        return zips
-    dist.mkdir(parents=True, exist_ok=True)
-    pkg_id, _version = manifest_id_version()
-    for old in dist.glob(f"{pkg_id}-*.zip"):
-        old.unlink()
-    _run_blender_ext("build", "--source-dir", str(ROOT), "--output-dir", str(dist), "--split-platforms")
-    missing = [str(z) for z in zips.values() if not z.is_file()]
-    if missing:
-        raise PackageError(f"blender_ext.py build did not produce {', '.join(missing)}")
+def _zip_is_current(path: Path, manifest_text: str, newest: float) -> bool:
+    """A zip newer than its sources whose manifest is this build's (Blender appends its own lines)."""
+    if not path.is_file() or path.stat().st_mtime <= newest:
+        return False
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return zf.read(MANIFEST.name).decode("utf-8").startswith(manifest_text)
+    except (OSError, KeyError, zipfile.BadZipFile, UnicodeDecodeError):
+        return False
+
+
+def ensure_packages(dist: Path = DIST, force: bool = False, log=print) -> dict[tuple[str, str], Path]:
+    """Fetch, stage, validate and build; return ``{(build name, platform): zip}``.
+
+    A build is rebuilt only when one of its zips is missing, older than its sources or made from another
+    manifest. Zips of this extension in ``dist`` that no build makes (an older version or layout) go.
+    """
+    check_builds()
+    text, data = _source_manifest()
+    pkg_id = data["id"]
+    zips: dict[tuple[str, str], Path] = {}
+    for build in BUILDS:
+        wheels = resolve_wheels(build, log=log)
+        manifest_text = build_manifest_text(text, build, wheels)
+        wanted = {platform: zip_path(build, platform, dist) for platform in build.platforms}
+        zips.update({(build.name, platform): z for platform, z in wanted.items()})
+        newest = newest_source_mtime(data, [filename for _platform, filename in wheels])
+        if not force and all(_zip_is_current(z, manifest_text, newest) for z in wanted.values()):
+            log(f"package: {build.name} is up to date")
+            continue
+        dist.mkdir(parents=True, exist_ok=True)
+        log(f"package: building {build.name} ({build.label}, Python {build.python})")
+        with tempfile.TemporaryDirectory(prefix=f".stage-{build.name}-", dir=dist) as stage:
+            _stage(Path(stage), data, manifest_text, wheels)
+            _run_blender_ext("validate", stage)
+            for z in wanted.values():
+                z.unlink(missing_ok=True)
+            output = dist / f"{pkg_id}-{data['version']}-{build.name}.zip"
+            _run_blender_ext("build", "--source-dir", stage, "--output-filepath", str(output), "--split-platforms")
+        missing = [z.name for z in wanted.values() if not z.is_file()]
+        if missing:
+            raise PackageError(f"blender_ext.py build did not produce {', '.join(missing)}")
+    if dist.is_dir():
+        for old in dist.glob(f"{pkg_id}-*.zip"):
+            if old not in zips.values():
+                old.unlink()
+    too_big = [
+        f"{z.name} is {z.stat().st_size / 1e6:.1f} MB" for z in zips.values() if z.stat().st_size > MAX_ZIP_BYTES
+    ]
+    if too_big:
+        raise PackageError(
+            f"{'; '.join(too_big)}: over the {MAX_ZIP_BYTES / 1e6:.0f} MB limit (CONTRIBUTING.md, Packaging)"
+        )
     return zips
 
 
@@ -278,14 +464,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         zips = ensure_packages(dist=args.dist.resolve(), force=args.force)
-    except PackageError as ex:
+    except (PackageError, OSError) as ex:
         print(f"package: error: {ex}", file=sys.stderr)
         return 2
-    except OSError as ex:
-        print(f"package: error: {ex}", file=sys.stderr)
-        return 2
-    for platform, z in zips.items():
-        print(f"{z.relative_to(ROOT) if z.is_relative_to(ROOT) else z}  {z.stat().st_size / 1e6:.1f} MB  ({platform})")
+    labels = {build.name: build.label for build in BUILDS}
+    for (name, platform), z in zips.items():
+        shown = z.relative_to(ROOT) if z.is_relative_to(ROOT) else z
+        print(f"{shown}  {z.stat().st_size / 1e6:.1f} MB  ({labels[name]}, {platform})")
     return 0
 
 

@@ -1,9 +1,12 @@
-"""The linux-x64 extension zip installs the way a user installs it, unpacks its wheels and works.
+"""The extension zip this Blender would get installs the way a user installs it, unpacks its wheels and works.
 
-The zip comes from scripts/package.py (rebuilt only when older than its sources; the wheels are
-cached in wheels/). Blender runs in child interpreters on a temporary ``BLENDER_USER_RESOURCES``
-(it must be set before ``import bpy``, and other tests in this process have imported bpy already):
-one session installs the zip, a second one (Blender restarted) imports the bundled wheels, binds and poses.
+The zips come from scripts/package.py (rebuilt only when older than their sources; the wheels are
+cached in wheels/): one per Blender range and platform. The test takes the linux-x64 zip of the range
+that holds the running Blender (4.2 to 5.0: the cp311 wheels; 5.1 and later: cp313), and checks that
+this Blender refuses the other ranges' zips (their blender_version_min/max). Blender runs in child
+interpreters on a temporary ``BLENDER_USER_RESOURCES`` (it must be set before ``import bpy``, and other
+tests in this process have imported bpy already): one session installs the zip, a second one (Blender
+restarted) imports the bundled wheels, binds and poses.
 """
 
 import importlib.util
@@ -20,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = r"""
 import importlib, json, os, sys
 
-stage, zip_path, expected = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+stage, zip_path, expected, refused = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
 user = os.environ["BLENDER_USER_RESOURCES"]
 site = os.path.join(user, "extensions", ".local", "lib",
                     "python{}.{}".format(*sys.version_info[:2]), "site-packages")
@@ -37,6 +40,12 @@ def operators_registered():
 
 
 if stage == "install":
+    # The other ranges' zips first: Blender reports the version and installs nothing.
+    installed = os.path.join(user, "extensions", "user_default", "detail_deform")
+    for other in refused:
+        bpy.ops.extensions.package_install_files(filepath=other, repo="user_default", enable_on_install=True)
+        assert not os.path.exists(installed), "Blender installed " + other + ", a zip for other Blender versions"
+        assert ADDON not in bpy.context.preferences.addons, other
     result = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
     assert result == {"FINISHED"}, result
     assert ADDON in bpy.context.preferences.addons, "the extension is not enabled after the install"
@@ -104,23 +113,29 @@ def _package_module():
     """scripts/package.py, loaded from its file (the tests do not rely on the repository root being on sys.path)."""
     spec = importlib.util.spec_from_file_location("detail_deform_package", ROOT / "scripts" / "package.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
 
 @pytest.mark.slow
 def test_zip_installs_unpacks_wheels_and_deforms(tmp_path):
+    import bpy
+
     package = _package_module()
     try:
         zips = package.ensure_packages(log=lambda *_: None)
+        build = package.build_for_blender(bpy.app.version)
     except package.PackageError as ex:
         raise AssertionError(f"could not build the extension zips: {ex}") from None
-    zip_path = zips["linux-x64"]
     python = "{}.{}".format(*sys.version_info[:2])
+    assert build.python == python, f"Blender {bpy.app.version_string} gets the Python {build.python} zip, runs {python}"
+    zip_path = zips[(build.name, "linux-x64")]
+    refused = [str(z) for (name, platform), z in zips.items() if platform == "linux-x64" and name != build.name]
+    assert refused, "only one Blender range is built: no other zip to refuse"
     bundled = {
         filename.split("-")[0]: filename.split("-")[1]
-        for _platform, py, filename in package.resolve_wheels(platforms=["linux-x64"], log=lambda *_: None)
-        if py == python
+        for _platform, filename in package.resolve_wheels(build, platforms=["linux-x64"], log=lambda *_: None)
     }
     assert set(bundled) == set(package.BUNDLED), bundled
 
@@ -129,7 +144,7 @@ def test_zip_installs_unpacks_wheels_and_deforms(tmp_path):
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
     for stage in ("install", "use"):
         proc = subprocess.run(
-            [sys.executable, str(script), stage, str(zip_path), json.dumps(bundled)],
+            [sys.executable, str(script), stage, str(zip_path), json.dumps(bundled), json.dumps(refused)],
             env=env,
             capture_output=True,
             text=True,
