@@ -11,7 +11,7 @@ Each zip carries the wheels of one Python only, so ``BUILDS`` cuts the Blender v
 
 Each range's manifest says ``blender_version_min`` and ``blender_version_max`` (exclusive), so Blender
 and its extensions platform refuse or skip the other range's zip. One zip with both Pythons' wheels was
-278 MB on Linux, mostly two llvmlites; one range is at most 140 MB (CONTRIBUTING.md, "Packaging").
+278 MB on Linux, mostly two llvmlites; now every zip is at most 140 MB (CONTRIBUTING.md, "Packaging").
 
 Steps, each skipped when already done:
 1. ``pip download`` the wheels of scipy, libigl, cvxopt, cholespy, numba and llvmlite (never numpy:
