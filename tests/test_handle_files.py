@@ -109,6 +109,10 @@ IDENTITY = np.eye(4).tolist()
         ({"handle_ids": [0, 0], "transforms": [[[1, 0, 0], [0, 1, 0], [0, 0, 1]]]}, "transform 0 must be 4 rows"),
         ({"handle_ids": [0, 0], "transforms": [[[1, 0, 0, "1"]] + IDENTITY[1:]]}, "transform 0 must be 4 rows"),
         ({"handle_ids": [0, 0], "transforms": [[[float("nan")] * 4] + IDENTITY[1:]]}, "transform 0 has NaN"),
+        (
+            {"handle_ids": [0, 0], "transforms": [[[1, 0, 0, 1e300]] + IDENTITY[1:]]},
+            "transform 0 has an entry of 1e+300, larger than Blender can use",
+        ),
         ({"handle_ids": [0, 0], "transforms": [IDENTITY[:3] + [[0, 0, 1, 1]]]}, "transform 0 is not affine"),
         ({"handle_ids": [0, 1], "names": ["only one"]}, '"names" must be a list of 2 strings'),
     ],

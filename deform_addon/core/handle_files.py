@@ -24,6 +24,10 @@ from .validation import check_handle_ids, check_transforms
 #: The survey's vertex labels.
 FIXED, FREE, HANDLE = 0, 1, 2
 
+#: The largest matrix entry a handle file may hold: Blender keeps transforms in single precision, and
+#: an entry near its limit (3.4e38) turns the Empty, and every position it moves, infinite.
+LARGEST_ENTRY = 1e15
+
 _JSON_KEYS = ("handle_ids", "transforms", "names")
 
 
@@ -40,6 +44,9 @@ def _checked_affine(matrix, what):
         raise ValueError(f"{what} must be a 4x4 matrix, got shape {matrix.shape}")
     if not np.isfinite(matrix).all():
         raise ValueError(f"{what} has NaN or infinite entries")
+    largest = float(np.abs(matrix).max())
+    if largest > LARGEST_ENTRY:
+        raise ValueError(f"{what} has an entry of {largest:g}, larger than Blender can use ({LARGEST_ENTRY:g})")
     if np.abs(matrix[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
         raise ValueError(f"{what} is not affine: its last row must be 0 0 0 1")
     return matrix
