@@ -16,8 +16,9 @@ from mathutils import Matrix
 
 from . import log, mesh_data
 from .core import Deformer
+from .core.layout import Layout
+from .core.motion import fit_rigid_motion
 from .core.point_cache import PC2Writer
-from .core.seams import weld
 from .core.smooth_rest import default_detail_size
 
 
@@ -27,7 +28,7 @@ class Binding:
     deformer: the core ``Deformer`` (double-precision moves: in single precision, thin parts of B lose
     their frames to rounding); fingerprint, signature, detail_setting: the topology, the handle groups
     and the detail size setting it was built for; layout: the welded mesh and its handles
-    (``Layout``); shown: (stage, ``(H, 4, 4)`` transforms, rotations) last written, or None;
+    (``core.layout.Layout``); shown: (stage, ``(H, 4, 4)`` transforms, rotations) last written, or None;
     unreported_warnings: what the bind found that no operator has told the artist yet.
     """
 
@@ -150,55 +151,6 @@ def handle_weights(ob):
     return weights, problems
 
 
-#: Vertices closer than this fraction of the bounding box diagonal are one vertex to the deformer.
-WELD_TOLERANCE = 1e-6
-
-
-class Layout:
-    """What the deformer is built on: the mesh with split seams welded, and the handles of its vertices.
-
-    A vertex belongs to the handle whose group gives it the largest weight (ties: the first handle).
-    Weight 1 makes it a hard constraint of that handle; a largest weight w in (0, 1) leaves it free in
-    the solve and blends its result r into ``w * T_h [rest; 1] + (1 - w) * r`` (``blend_into``).
-
-    rest: ``(n, 3)`` the rest shape as stored; vertices, triangles: the welded mesh, ``(k, 3)``;
-    to_welded: ``(n,)`` int, the welded vertex of each vertex, or None when nothing was merged;
-    merged: how many vertices were merged into another; ids: ``(k,)`` int, -1 free or the handle;
-    blended: ``(p,)`` welded vertices with a partial weight, with their handles and weights.
-    """
-
-    def __init__(self, rest, triangles, weights):
-        diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
-        self.rest = rest
-        self.vertices, self.triangles, to_welded = weld(rest, triangles, WELD_TOLERANCE * diagonal)
-        self.merged = len(rest) - len(self.vertices)
-        self.to_welded = to_welded if self.merged else None
-        if self.merged:
-            welded = np.zeros((len(weights), len(self.vertices)), dtype=weights.dtype)
-            for row, welded_row in zip(weights, welded, strict=True):
-                np.maximum.at(welded_row, to_welded, row)  # a merged vertex has its members' largest weight
-            weights = welded
-        largest, owner = weights.max(axis=0), np.argmax(weights, axis=0)
-        hard = largest >= 1.0
-        self.ids = np.where(hard, owner, -1)
-        self.blended = np.flatnonzero((largest > 0) & ~hard)
-        self.blend_handles = owner[self.blended]
-        self.blend_weights = largest[self.blended].astype(np.float64)[:, None]
-
-    def blend_into(self, positions, welded_rest, transforms):
-        """Blend the partially weighted vertices of ``(k, 3)`` positions in place (see the class)."""
-        if not len(self.blended):
-            return
-        motion = transforms[self.blend_handles]
-        targets = np.einsum("pij,pj->pi", motion[:, :3, :3], welded_rest[self.blended]) + motion[:, :3, 3]
-        w = self.blend_weights
-        positions[self.blended] = w * targets + (1.0 - w) * positions[self.blended]
-
-    def unweld(self, positions):
-        """Return ``(k, 3)`` welded positions as ``(n, 3)``: a merged vertex lands where its weld does."""
-        return positions if self.to_welded is None else positions[self.to_welded]
-
-
 def empty_in_scene(empty):
     """Return the handle's Empty if it still exists in some scene, else None (a fixed anchor)."""
     try:
@@ -293,28 +245,17 @@ def pose_new_handle(ob, item, empty, indices):
     """Give a handle added on a posed, bound ob the bind pose that keeps its region where it shows.
 
     indices: the region's vertices. The rigid motion that best maps their stored rest onto where
-    they are shown (least squares) becomes the handle's motion with the Empty where it is now, so
+    they are shown (``core.motion.fit_rigid_motion``) becomes the handle's motion with the Empty where it is now, so
     the next update neither snaps the region back to rest nor leaves the Empty away from it.
     Does nothing on an unbound object or one whose rest no longer fits.
     """
     rest = mesh_data.read_rest(ob.data)
     if not ob.detail_deform.is_bound or rest is None or len(rest) != ob.detail_deform.vertex_count:
         return
-    motion = rigid_fit(rest[indices].astype(np.float64), mesh_data.read_positions(ob.data)[indices].astype(np.float64))
+    motion = fit_rigid_motion(rest[indices], mesh_data.read_positions(ob.data)[indices])
     world = world_matrix(ob)
     empty_world = world @ np.linalg.inv(motion) @ inverted(world, ob.name) @ world_matrix(empty)
     take_bind_pose(item, empty, world, empty_world)
-
-
-def rigid_fit(source, target):
-    """Return the ``(4, 4)`` rotation and translation that best map ``(k, 3)`` source onto target points."""
-    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
-    u, _s, vt = np.linalg.svd((source - source_mean).T @ (target - target_mean))
-    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
-    motion = np.eye(4)
-    motion[:3, :3] = vt.T @ flip @ u.T
-    motion[:3, 3] = target_mean - motion[:3, :3] @ source_mean
-    return motion
 
 
 # ------------------------------------------------------------------------------- binding
