@@ -1,13 +1,17 @@
 """Detail Deform: the Blender glue around the bpy-free ``core``.
 
 Importing this package does not import bpy; ``register`` and ``unregister`` are Blender's entry points.
-``log`` is the extension's one logger: what a path without an operator report has to say goes there.
+Each module logs through its own ``logging.getLogger(__name__)``, so all of them sit below this
+package's logger (``bl_ext.<repository>.detail_deform.deform_addon`` in Blender); no module imports
+from this file.
+
+The modules, one concept each: ``binding`` (bind and rebuild), ``cache`` (the bindings in memory),
+``checks``, ``poses`` (handle motion and bind poses), ``space`` (Apply Scale and Set Origin under a
+bound mesh), ``update`` (writing a stage), ``reset`` (Reset, Unbind, Apply), ``bake``,
+``live_policy`` (Linear while a handle moves, Rigid once it rests), ``follow_empties``, ``live_edit``,
+``handlers``, ``handles``, ``enums`` (the panel's choices in the core's names), ``messages``,
+``mesh_data``, ``properties``, ``operators``, ``ui``, ``addon`` (registration) and ``cli``.
 """
-
-import logging
-
-#: The extension's logger (named after this package: ``bl_ext.<repository>.detail_deform.deform_addon``).
-log = logging.getLogger(__name__)
 
 
 def register():

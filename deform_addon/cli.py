@@ -7,7 +7,7 @@
 Without --detail-size and --rotations it runs the course's method exactly (detail size 0, linear).
 
 Writes one summary line on stdout; each deformer warning as ``warning: ...`` and a problem with the
-input as one ``error: ...`` line (exit status 2) go through the extension's logger to stderr.
+input as one ``error: ...`` line (exit status 2) go through this module's logger to stderr.
 """
 
 import argparse
@@ -15,11 +15,12 @@ import logging
 import sys
 import time
 
-from . import log
 from .core import ROTATIONS, STAGES, Deformer
 from .core.handle_files import read_def, read_handles, read_sel, survey_handles, survey_transforms
 from .core.mesh_io import mesh_format, read_mesh, write_mesh
 from .core.smooth_rest import DEFAULT_DETAIL_EDGES, default_detail_size
+
+log = logging.getLogger(__name__)
 
 _EPILOG = """\
 file formats:

@@ -1,20 +1,13 @@
-"""The persistent handlers of Follow Empties: the mesh follows its Empties on every change and frame.
+"""The persistent handlers: Follow Empties on every change and frame, and the bindings' upkeep.
 
-Also what the handlers keep for the rest of the add-on: the file generation (Live Edit ends when the
-file it started in is gone) and the settle timer that writes the Rigid result once a dragged Empty
-rests (the depsgraph handler writes the fast Linear preview while it moves).
+Also the file generation the handlers keep for the rest of the add-on: Live Edit ends when the file
+it started in is gone.
 """
-
-import time
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import binding
-
-#: With Rigid rotations, Live Edit and Follow Empties show the linear result while a handle moves,
-#: and the rigid one once no handle has moved for this long (seconds).
-SETTLE_SECONDS = 0.25
+from . import cache, follow_empties
 
 #: Increased on every file load, so a Live Edit session knows the file it started in is gone.
 _file_generation = [0]
@@ -28,44 +21,26 @@ def file_generation():
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
     if depsgraph.id_type_updated("OBJECT"):
-        binding.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
+        cache.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
     if any(update.is_updated_transform for update in depsgraph.updates):
-        preview = not bpy.app.background  # an Empty dragged in the viewport: linear until it rests
-        if binding.update_followers(scene, depsgraph, preview=preview):
-            _last_preview[0] = time.monotonic()
-            if not bpy.app.timers.is_registered(_settle_followers):
-                bpy.app.timers.register(_settle_followers, first_interval=SETTLE_SECONDS)
-
-
-#: When Follow Empties last wrote a linear preview (time.monotonic()).
-_last_preview = [0.0]
-
-
-def _settle_followers():
-    """Timer: once no Empty has moved for ``SETTLE_SECONDS``, write the rigid results of the previews."""
-    waited = time.monotonic() - _last_preview[0]
-    if waited < SETTLE_SECONDS:
-        return SETTLE_SECONDS - waited
-    scene = bpy.context.scene
-    if scene is not None:
-        binding.update_followers(scene)
-    return None
+        preview = not bpy.app.background  # an Empty dragged in the viewport: the live policy's preview
+        follow_empties.update_followers(scene, depsgraph, preview=preview)
 
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
-    binding.update_followers(scene, depsgraph)  # the render's depsgraph during an animation render
+    follow_empties.update_followers(scene, depsgraph)  # the render's depsgraph during an animation render
 
 
 @persistent
 def _on_load_pre(*_args):
     _file_generation[0] += 1
-    binding.forget_all()
+    cache.forget_all()
 
 
 @persistent
 def _on_undo_or_redo(*_args):
-    binding.forget_everything_shown()  # the restored meshes show older data: write the next update
+    cache.forget_everything_shown()  # the restored meshes show older data: write the next update
 
 
 HANDLERS = (
@@ -87,5 +62,4 @@ def unregister():
     for handler_list, function in HANDLERS:
         if function in handler_list:
             handler_list.remove(function)
-    if bpy.app.timers.is_registered(_settle_followers):  # a settle still pending must not outlive us
-        bpy.app.timers.unregister(_settle_followers)
+    follow_empties.stop()

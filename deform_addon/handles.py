@@ -9,8 +9,9 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from . import mesh_data
-from .binding import check_mesh_object, take_bind_pose
+from .checks import check_mesh_object
 from .core.handle_files import read_def, read_handles, read_sel
+from .poses import take_bind_pose
 
 
 def new_empty(ob, name, local_points):

@@ -9,8 +9,11 @@ import time
 
 import bpy
 
-from . import binding, handlers, mesh_data
-from .handlers import SETTLE_SECONDS
+from . import cache, handlers, mesh_data
+from .binding import bind, ensure_binding
+from .live_policy import SETTLE_SECONDS, Settling  # noqa: F401 (SETTLE_SECONDS: asked as live_edit's, as before)
+from .space import remember_space
+from .update import update
 
 
 class LiveSession:
@@ -18,23 +21,23 @@ class LiveSession:
 
     Starting binds the object if needed and keeps its shape from before, ``(n, 3)`` float32, for
     cancel. ``tick`` returns "updated", "idle" or a sentence saying why the session has to end.
-    With Rigid rotations a tick shows the Linear result while the handles move and the Rigid one
-    once they have rested for ``SETTLE_SECONDS`` (``clock`` gives the time, for tests).
+    A tick writes what the live policy says (``live_policy``): with Rigid rotations the Linear result
+    while the handles move and the Rigid one once they have rested (``clock`` gives the time, for tests).
     """
 
     clock = staticmethod(time.monotonic)
 
     def __init__(self, ob):
         if ob is not None and ob.type == "MESH" and not ob.detail_deform.is_bound:
-            binding.bind(ob)
-        self.binding = binding.ensure_binding(ob)
+            bind(ob)
+        self.binding = ensure_binding(ob)
         self.object_name = ob.name
         self.session_uid = ob.session_uid
         self.before = mesh_data.read_positions(ob.data).copy()
         self.generation = handlers.file_generation()
         self.updates = 0
         self.last_update_seconds = 0.0
-        self.moved_at = None
+        self.settling = Settling()
         self.warnings = []
 
     def object(self):
@@ -53,36 +56,24 @@ class LiveSession:
             return f"{ob.name} entered Edit Mode."
         started = time.perf_counter()
         try:
-            written = self._update(ob)
+            written = self.settling.write(ob, self.clock())
         except ValueError as error:
             return str(error)
-        self.warnings += binding.take_warnings(ob)  # a rebind on the way (a renamed group)
+        self.warnings += cache.take_warnings(ob)  # a rebind on the way (a renamed group)
         if not written:
             return "idle"
         self.updates += 1
         self.last_update_seconds = time.perf_counter() - started
         return "updated"
 
-    def _update(self, ob):
-        """Write what the mesh should show now; return True if anything was written."""
-        if ob.detail_deform.rotations != "RIGID":
-            return binding.update(ob, only_if_changed=True)
-        now = self.clock()
-        if binding.handles_moved(ob):
-            self.moved_at = now
-            return binding.update(ob, only_if_changed=True, rotations="LINEAR")
-        if self.moved_at is not None and now - self.moved_at < SETTLE_SECONDS:
-            return False
-        return binding.update(ob, only_if_changed=True)
-
     def cancel(self):
         """Restore the shape from before the session (if the object is still there and unchanged)."""
         ob = self.object()
         if ob is not None and ob.mode != "EDIT" and len(ob.data.vertices) == len(self.before):
             mesh_data.write_positions(ob.data, self.before)
-            binding.forget_shown(ob)
+            cache.forget_shown(ob)
             if ob.detail_deform.is_bound:
-                binding.remember_space(ob, self.before)
+                remember_space(ob, self.before)
 
     def confirm(self):
         """Keep the result in the selected rotations (the operator's undo step records it).
@@ -92,7 +83,7 @@ class LiveSession:
         """
         ob = self.object()
         if ob is not None and ob.mode != "EDIT":
-            binding.update(ob, only_if_changed=True)
+            update(ob, only_if_changed=True)
 
     def header(self):
         """Return the text for the 3D View header while the session runs."""

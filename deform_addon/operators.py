@@ -1,10 +1,20 @@
-"""The add-on's operators (``bpy.ops.object.detail_deform_*``): thin wrappers over ``binding`` and ``handles``."""
+"""The add-on's operators (``bpy.ops.object.detail_deform_*``): thin wrappers over the glue's functions.
+
+Each one calls one function of ``binding``, ``update``, ``reset``, ``bake``, ``handles`` or ``poses``
+on the active object and reports what it raised or said.
+"""
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from . import binding, handles
+from . import cache, handles
+from .bake import bake
+from .binding import bind
+from .messages import tell
+from .poses import pose_new_handle
+from .reset import apply, reset, unbind
+from .update import update
 
 
 class _ObjectOperator:
@@ -29,8 +39,8 @@ class _ObjectOperator:
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        binding.tell(ob, "")  # reported here: the panel's line of the live paths is old news
-        for warning in binding.take_warnings(ob):
+        tell(ob, "")  # reported here: the panel's line of the live paths is old news
+        for warning in cache.take_warnings(ob):
             self.report({"WARNING"}, warning)
         for sentence in (said, done_message):
             if isinstance(sentence, str):
@@ -39,7 +49,7 @@ class _ObjectOperator:
 
 
 class _StepOperator(_ObjectOperator):
-    """An operator that is one function of ``binding`` on the active object: ``step(ob)``."""
+    """An operator that is one function of the glue on the active object: ``step(ob)``."""
 
     step = None
     done_message = None
@@ -70,8 +80,8 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
         return {"FINISHED"}
 
     def _bind_and_show(self, ob):
-        self._merged = binding.bind(ob, progress=bpy.context.window_manager.progress_update).layout.merged
-        binding.update(ob)
+        self._merged = bind(ob, progress=bpy.context.window_manager.progress_update).layout.merged
+        update(ob)
 
 
 class OBJECT_OT_detail_deform_update(_StepOperator, bpy.types.Operator):
@@ -79,7 +89,7 @@ class OBJECT_OT_detail_deform_update(_StepOperator, bpy.types.Operator):
 
     bl_idname = "object.detail_deform_update"
     bl_label = "Update"
-    step = staticmethod(binding.update)
+    step = staticmethod(update)
 
 
 class OBJECT_OT_detail_deform_reset(_StepOperator, bpy.types.Operator):
@@ -87,7 +97,7 @@ class OBJECT_OT_detail_deform_reset(_StepOperator, bpy.types.Operator):
 
     bl_idname = "object.detail_deform_reset"
     bl_label = "Reset"
-    step = staticmethod(binding.reset)
+    step = staticmethod(reset)
 
 
 class OBJECT_OT_detail_deform_apply(_StepOperator, bpy.types.Operator):
@@ -95,7 +105,7 @@ class OBJECT_OT_detail_deform_apply(_StepOperator, bpy.types.Operator):
 
     bl_idname = "object.detail_deform_apply"
     bl_label = "Apply"
-    step = staticmethod(binding.apply)
+    step = staticmethod(apply)
     done_message = "The deformed shape is now the rest shape."
 
 
@@ -104,7 +114,7 @@ class OBJECT_OT_detail_deform_unbind(_StepOperator, bpy.types.Operator):
 
     bl_idname = "object.detail_deform_unbind"
     bl_label = "Unbind"
-    step = staticmethod(binding.unbind)
+    step = staticmethod(unbind)
 
 
 class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
@@ -140,7 +150,7 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
             window_manager.progress_end()
 
     def _bake(self, ob):
-        path = binding.bake(
+        path = bake(
             ob,
             self.filepath,
             self.frame_start,
@@ -177,7 +187,7 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
         try:
             indices = np.flatnonzero(selected)
             item = handles.new_handle(ob, f"Handle {number}", indices)
-            binding.pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
+            pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")

@@ -13,33 +13,16 @@ from bpy.props import (
     StringProperty,
 )
 
+from .enums import ROTATION_ITEMS, STAGE_ITEMS, to_panel
+from .follow_empties import follow_empties_switched
+from .poses import empty_assigned
+from .update import show_stage_after_change
+
 IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-
-#: Which surface of the method the mesh shows (the course's four pictures).
-STAGE_ITEMS = [
-    ("RESULT", "Result", "S': the smooth deformed surface with the details added back"),
-    ("REST", "Rest", "S: the mesh as it was bound"),
-    ("SMOOTH", "Smooth", "B: the rest mesh with its details smoothed away"),
-    ("SMOOTH_DEFORMED", "Smooth Deformed", "B': the smooth surface deformed by the handles, without details"),
-]
-
-
-#: How the smooth surface follows rotations of the handles.
-ROTATION_ITEMS = [
-    (
-        "RIGID",
-        "Rigid",
-        "Bends and twists turn the surface like a real rod (as-rigid-as-possible steps after each move; "
-        "slower: Live Edit shows Linear while a handle moves)",
-    ),
-    ("LINEAR", "Linear", "The course's method: the smooth surface is linear in the handle transforms (fastest)"),
-]
 
 
 def _redraw_stage(settings, context):
-    from . import binding
-
-    binding.show_stage_after_change(settings.id_data, context)
+    show_stage_after_change(settings.id_data, context)
 
 
 def _edit_detail_size(settings, context):
@@ -48,15 +31,11 @@ def _edit_detail_size(settings, context):
 
 
 def _assign_empty(item, context):
-    from . import binding
-
-    binding.empty_assigned(item.id_data)
+    empty_assigned(item.id_data)
 
 
 def _toggle_follow_empties(settings, context):
-    from . import binding
-
-    binding.follow_empties_switched(settings.id_data, context)
+    follow_empties_switched(settings.id_data, context)
 
 
 class DetailDeformHandle(bpy.types.PropertyGroup):
@@ -93,7 +72,7 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
 
     handles: CollectionProperty(type=DetailDeformHandle)
     active_handle_index: IntProperty(name="Active Handle")
-    stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default="RESULT", update=_redraw_stage)
+    stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default=to_panel("result"), update=_redraw_stage)
     detail_size: FloatProperty(
         name="Detail Size",
         description=(
@@ -114,7 +93,7 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
         default=True,
         update=_redraw_stage,
     )
-    rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default="RIGID", update=_redraw_stage)
+    rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default=to_panel("rigid"), update=_redraw_stage)
     follow_empties: BoolProperty(
         name="Follow Empties",
         description="Follow the Empties on every change and frame, like a modifier (the object must be bound)",

@@ -25,14 +25,15 @@ from pathlib import Path
 import numpy as np
 
 from deform_addon.core import STAGES as CORE_STAGES
+from deform_addon.enums import to_panel
 from scripts import blender_session, make_sample_blends, render
 
 #: The picture label of each of the core's stages.
 LABELS = {"rest": "S: rest", "smooth": "B: smooth", "smooth_deformed": "B': smooth deformed", "result": "S': result"}
 
-#: (stage property value, file stem, label) in the order of the method: the core's names, in capitals
-#: for the panel's property.
-STAGES = tuple((name.upper(), name, LABELS[name]) for name in CORE_STAGES)
+#: (stage property value, file stem, label) in the order of the method: the core's names, and the
+#: panel's for the property.
+STAGES = tuple((to_panel(name), name, LABELS[name]) for name in CORE_STAGES)
 
 
 def scenario_blends(folder):

@@ -79,7 +79,7 @@ def add_handle(ob, group_name, indices, with_empty=True):
     """
     item = blender_session.glue("handles").new_handle(ob, group_name, indices, with_empty)
     if with_empty:
-        blender_session.glue("binding").take_bind_pose(item, item.empty, ob.matrix_world)
+        blender_session.glue("poses").take_bind_pose(item, item.empty, ob.matrix_world)
     return item
 
 

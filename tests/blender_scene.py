@@ -3,6 +3,7 @@
 import bpy
 import numpy as np
 
+from deform_addon.enums import to_core, to_panel
 from scripts import blender_session
 from scripts.blender_session import activate, evaluated_positions, positions  # noqa: F401 (for the tests)
 
@@ -47,7 +48,7 @@ def add_handle(ob, name, indices, with_empty=True):
 def core_options(ob):
     """The core ``Deformer`` options that match ob's settings (call after Bind, which sets Auto's size)."""
     settings = ob.detail_deform
-    return {"detail_size": settings.detail_size, "rotations": settings.rotations.lower()}
+    return {"detail_size": settings.detail_size, "rotations": to_core(settings.rotations)}
 
 
 def use_course_method(ob):
@@ -55,7 +56,7 @@ def use_course_method(ob):
     settings = ob.detail_deform
     settings.detail_size_auto = False
     settings.detail_size = 0.0
-    settings.rotations = "LINEAR"
+    settings.rotations = to_panel("linear")
 
 
 def grid(side=21, size=2.0, bumps=True):

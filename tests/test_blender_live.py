@@ -4,6 +4,7 @@ import bpy
 import numpy as np
 import pytest
 from blender_scene import grid, mesh_object, positions, two_handle_grid
+from mathutils import Matrix
 
 
 @pytest.fixture
@@ -64,17 +65,48 @@ def test_rigid_live_edit_previews_linear_while_moving_and_settles_rigid(scene_wi
     assert session.tick() == "updated"
     preview = positions(ob)
     deformer = glue.binding.ensure_binding(ob).deformer
-    linear = deformer.deform(glue.binding.handle_transforms(ob), rotations="linear")
+    linear = deformer.deform(glue.poses.handle_transforms(ob), rotations="linear")
     np.testing.assert_allclose(preview, linear, atol=1e-6)  # the preview is the linear result
     now[0] += 0.1
     assert session.tick() == "idle"  # not rested long enough
-    now[0] += glue.live_edit.SETTLE_SECONDS
+    now[0] += glue.live_policy.SETTLE_SECONDS
     assert session.tick() == "updated"
     settled = positions(ob)
     assert session.tick() == "idle"
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
     assert not np.allclose(settled, preview, atol=1e-4)
+
+
+def test_follow_empties_previews_linear_while_a_handle_moves_and_settles_rigid(scene_with_handle, glue, monkeypatch):
+    """The live policy Live Edit shares, as a drag in the viewport gets it (background Blender's own
+    handlers write the final result at once, so the test calls what they call in a viewport)."""
+    ob, empty, vertices = scene_with_handle
+    follow = glue.follow_empties
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = True
+    now = [100.0]
+    monkeypatch.setattr(follow, "clock", lambda: now[0])
+    empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.5)) @ empty.matrix_world  # dragged, not evaluated yet
+    follow.update_followers(bpy.context.scene, preview=True)
+    preview = positions(ob)
+    deformer = glue.binding.ensure_binding(ob).deformer
+    np.testing.assert_allclose(
+        preview, deformer.deform(glue.poses.handle_transforms(ob), rotations="linear"), atol=1e-6
+    )
+    now[0] += 0.1
+    follow.update_followers(bpy.context.scene, preview=True)  # not rested long enough: nothing written
+    np.testing.assert_array_equal(positions(ob), preview)
+    try:
+        assert follow.settle() == pytest.approx(glue.live_policy.SETTLE_SECONDS - 0.1)  # the timer waits on
+        now[0] += glue.live_policy.SETTLE_SECONDS
+        assert follow.settle() is None
+    finally:
+        follow.stop()
+    settled = positions(ob)
+    assert not np.allclose(settled, preview, atol=1e-4)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
 
 
 def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_handle, glue):

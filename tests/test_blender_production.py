@@ -476,7 +476,8 @@ def test_the_live_paths_say_in_the_panel_what_went_wrong(empty_scene, caplog):
     assert not settings.follow_empties
     assert settings.message.startswith("Follow Empties could not start: Grid has no handles")
     logged = [record for record in caplog.records if "Follow Empties could not start" in record.getMessage()]
-    assert logged and logged[0].name.endswith("detail_deform.deform_addon")  # the extension's one logger
+    # the module's own logger, below the extension's package (bl_ext.<repo>.detail_deform.deform_addon)
+    assert logged and logged[0].name.endswith("detail_deform.deform_addon.messages")
 
 
 def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):

@@ -344,7 +344,7 @@ def test_imported_json_handles_make_one_group_and_posed_empty_each(empty_scene, 
 def test_deleting_a_bound_object_frees_its_factorisation(empty_scene, glue):
     ob, _empty, _vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
-    assert glue.binding.cached_count() == 1
+    assert glue.cache.cached_count() == 1
     bpy.data.objects.remove(ob)
     bpy.context.view_layer.update()
-    assert glue.binding.cached_count() == 0
+    assert glue.cache.cached_count() == 0

@@ -15,7 +15,8 @@ from blender_scene import (
 )
 from mathutils import Matrix
 
-from deform_addon.core import STAGES, Deformer
+from deform_addon.core import ROTATIONS, STAGES, Deformer
+from deform_addon.enums import to_core, to_panel
 
 
 @pytest.fixture
@@ -62,9 +63,19 @@ def test_bind_update_matches_core_and_reset_restores(bent_grid, method):
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
 
 
-def test_the_panel_offers_the_core_stages_in_capitals(glue):
-    identifiers = {identifier for identifier, _name, _description in glue.properties.STAGE_ITEMS}
-    assert identifiers == {stage.upper() for stage in STAGES}
+def settings_rna():
+    """The registered ``Object.detail_deform`` settings and handle types, as Blender describes them."""
+    settings = bpy.types.Object.bl_rna.properties["detail_deform"].fixed_type
+    return settings, settings.properties["handles"].fixed_type
+
+
+def test_the_panel_offers_the_core_stages_and_rotations(extension):
+    """The enums as Blender registered them are the core's choices, through the one mapping (``enums``)."""
+    properties = settings_rna()[0].properties
+    for prop, core_names in (("stage", STAGES), ("rotations", ROTATIONS)):
+        identifiers = [item.identifier for item in properties[prop].enum_items]
+        assert sorted(to_core(identifier) for identifier in identifiers) == sorted(core_names)
+        assert all(to_panel(to_core(identifier)) == identifier for identifier in identifiers)
 
 
 def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):

@@ -1,0 +1,77 @@
+"""Bake: the result of every frame into a PC2 point cache, played by a Mesh Cache modifier.
+
+The file plays the deformation without the extension (a render farm, an exporter).
+"""
+
+import bpy
+import numpy as np
+
+from . import enums
+from .binding import ensure_binding
+from .core.point_cache import PC2Writer
+from .poses import handle_transforms
+from .reset import reset
+from .update import stage_positions
+
+#: The name of the Mesh Cache modifier a bake adds.
+BAKE_MODIFIER = "Detail Deform Bake"
+
+
+def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None):
+    """Write S' of every frame from frame_start to frame_end into the PC2 file filepath; return its path.
+
+    One sample per frame, in the mesh's own space, with the Empties as the depsgraph evaluates them
+    at that frame; the scene is put back on its frame afterwards. add_modifier: add (or reuse) a
+    Mesh Cache modifier reading the file at the top of the stack, switch Follow Empties off and show
+    the rest shape, so the file plays the deformation. progress: optional callable taking the
+    fraction done. Raises ``ValueError``; a bake that fails on the way leaves no file.
+    """
+    binding = ensure_binding(ob)
+    if not filepath:
+        raise ValueError("Choose the file to bake into (a .pc2 point cache).")
+    if filepath.startswith("//") and not bpy.data.filepath:
+        raise ValueError(
+            "Save the .blend first, or choose an absolute path: a path starting with // is relative to it."
+        )
+    if frame_end < frame_start:
+        raise ValueError(f"The last frame to bake ({frame_end}) comes before the first ({frame_start}).")
+    path = bpy.path.abspath(filepath)
+    scene = bpy.context.scene
+    frame_before = (scene.frame_current, scene.frame_subframe)
+    frames = range(frame_start, frame_end + 1)
+    rotations = enums.rotations(ob.detail_deform)
+    try:
+        with PC2Writer(path, len(ob.data.vertices), frame_start, len(frames)) as cache:
+            for done, frame in enumerate(frames, start=1):
+                scene.frame_set(frame)
+                transforms = handle_transforms(ob, bpy.context.evaluated_depsgraph_get())
+                positions = stage_positions(binding, "result", transforms, rotations)
+                if not np.isfinite(positions).all():
+                    raise ValueError(f"The deformation of {ob.name} at frame {frame} is not finite; nothing was baked.")
+                cache.write(positions)
+                if progress:
+                    progress(done / len(frames))
+    except OSError as error:
+        raise ValueError(f"Cannot write the bake to {path}: {error.strerror or error}.") from None
+    finally:
+        scene.frame_set(frame_before[0], subframe=frame_before[1])
+    if add_modifier:
+        _add_cache_modifier(ob, filepath, frame_start)
+        ob.detail_deform.follow_empties = False
+        reset(ob)
+    return path
+
+
+def _add_cache_modifier(ob, filepath, frame_start):
+    """Make the first modifier of ob a Mesh Cache modifier playing the PC2 file from frame_start."""
+    modifier = ob.modifiers.get(BAKE_MODIFIER)
+    if modifier is None or modifier.type != "MESH_CACHE":
+        modifier = ob.modifiers.new(BAKE_MODIFIER, "MESH_CACHE")
+    modifier.cache_format = "PC2"
+    modifier.filepath = filepath
+    modifier.frame_start = frame_start
+    modifier.frame_scale = 1.0
+    modifier.play_mode = "SCENE"
+    modifier.time_mode = "FRAME"
+    modifier.deform_mode = "OVERWRITE"
+    ob.modifiers.move(list(ob.modifiers).index(modifier), 0)

@@ -1,0 +1,87 @@
+"""What must hold before Detail Deform touches an object: each check raises ``ValueError`` with one
+sentence for the artist, and reads the handles' vertex groups (what a bind is built from)."""
+
+import bpy
+
+from . import mesh_data
+
+
+def check_mesh_object(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode whose mesh can be written."""
+    if ob is None or ob.type != "MESH":
+        raise ValueError("Detail Deform works on mesh objects: select one and make it active.")
+    if ob.mode == "EDIT":
+        raise ValueError(f"Leave Edit Mode first: {ob.name} is being edited.")
+    if not (ob.is_editable and ob.data.is_editable):
+        library = ob.data.library or ob.library
+        where = f"the library {library.filepath}" if library is not None else "a library"
+        raise ValueError(
+            f"The mesh of {ob.name} comes from {where} and cannot be changed here: make it local "
+            "(Object > Relation > Make Local > Selected Objects and Data) to deform it."
+        )
+
+
+def check_can_deform(ob):
+    """Raise ``ValueError`` unless ob is a mesh object in Object Mode with at least one handle."""
+    check_mesh_object(ob)
+    if not len(ob.detail_deform.handles):
+        raise ValueError(f"{ob.name} has no handles: add one (vertex group and Empty) first.")
+
+
+def check_rest_fits(ob):
+    """Raise ``ValueError`` if bound ob's vertex count is not the one its rest shape was stored for.
+
+    An applied Mirror or Subdivision modifier (or deleted vertices) leaves the rest attribute with
+    values for vertices it was never taken from: writing it would put them in the wrong places.
+    """
+    settings = ob.detail_deform
+    if settings.is_bound and len(ob.data.vertices) != settings.vertex_count:
+        raise ValueError(
+            f"{ob.name} has {len(ob.data.vertices)} vertices now and had {settings.vertex_count} at Bind, "
+            "so its stored rest shape no longer fits: undo the change, or Apply to keep the current shape."
+        )
+
+
+def other_bound_users(ob):
+    """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest)."""
+    mesh = ob.data
+    if mesh.users < 2:
+        return []
+    return [other for other in bpy.data.objects if other.data == mesh and other != ob and other.detail_deform.is_bound]
+
+
+def check_mesh_not_bound_elsewhere(ob):
+    """Raise ``ValueError`` if another object is bound to ob's mesh (one rest shape, one binding)."""
+    sharing = other_bound_users(ob)
+    if sharing:
+        raise ValueError(
+            f"{ob.name} shares its mesh with {sharing[0].name}, which is bound to it: make the mesh single-user "
+            "(Object > Relation > Make Single User > Object & Data) or unbind the other object first."
+        )
+
+
+def handle_signature(ob):
+    """Return a text naming the handles' vertex groups in order, and which exist (a change means rebind)."""
+    groups = ob.vertex_groups
+    return "\x1f".join(
+        f"{item.vertex_group}{'' if groups.get(item.vertex_group) else ' (missing)'}"
+        for item in ob.detail_deform.handles
+    )
+
+
+def handle_weights(ob):
+    """Return ``((H, n) float32 weights of the handles' vertex groups, [problem sentences])``.
+
+    A handle without a usable group gets a row of zeros, and a problem sentence says so.
+    """
+    handles = ob.detail_deform.handles
+    weights = mesh_data.group_weights(ob, [item.vertex_group for item in handles])
+    problems = []
+    for number, (item, row) in enumerate(zip(handles, weights, strict=True), start=1):
+        if not item.vertex_group:
+            problems.append(f"Handle {number} has no vertex group and moves nothing.")
+        elif ob.vertex_groups.get(item.vertex_group) is None:
+            problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' does not exist.")
+        elif not (row > 0).any():
+            problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' has no vertex.")
+    return weights, problems

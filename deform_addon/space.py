@@ -1,0 +1,62 @@
+"""Changes of the mesh's own space: Apply Scale, Rotation or Set Origin under a bound mesh.
+
+Those change the object's matrix W and move every vertex by ``D = W^-1 @ W_then`` (the world shape
+stays); a moved object changes W alone. Every write notes W and six probe vertices
+(``remember_space``); seeing the probes moved by exactly D since, ``follow_space_change`` carries the
+stored rest and the handles' bind poses into the new space, so the world shape at rest stays.
+"""
+
+import numpy as np
+
+from . import cache, mesh_data
+from .poses import as_blender_matrix, invertible
+
+
+def remember_space(ob, positions, choose_probes=False):
+    """Note the object's world matrix and where six probe vertices are in the ``(n, 3)`` positions written.
+
+    choose_probes: choose the probes anew (at Bind): the extreme rest vertices along each axis.
+    """
+    settings = ob.detail_deform
+    if choose_probes:
+        rest = mesh_data.read_rest(ob.data)
+        rest = positions if rest is None else rest
+        settings.probe_indices = [int(i) for i in np.concatenate([rest.argmin(axis=0), rest.argmax(axis=0)])]
+    settings.written_matrix = ob.matrix_world
+    probes = np.asarray(positions)[list(settings.probe_indices)]  # six rows, not the whole mesh, to float
+    settings.written_probe = probes.astype(np.float64).ravel().tolist()
+    settings.has_written = True
+
+
+def follow_space_change(ob):
+    """Carry the rest shape into the mesh's new space if Apply Scale, Rotation or Set Origin changed it.
+
+    Seen on the six probe vertices since the last write, a change of space D transforms the stored
+    rest by D, the handles' object bind matrices by D^-1 (so every world position at rest stays), and
+    drops the binding in memory, which rebinds on the next use. Returns True if it did.
+    """
+    settings = ob.detail_deform
+    if not (settings.is_bound and settings.has_written) or len(ob.data.vertices) != settings.vertex_count:
+        return False
+    world, then = np.array(ob.matrix_world, dtype=np.float64), np.array(settings.written_matrix, dtype=np.float64)
+    if np.array_equal(world, then) or not invertible(world) or not invertible(then):
+        return False
+    probe_then = np.array(settings.written_probe, dtype=np.float64).reshape(-1, 3)
+    probe_now = mesh_data.read_positions(ob.data)[list(settings.probe_indices)].astype(np.float64)
+    change = np.linalg.inv(world) @ then
+    expected = probe_then @ change[:3, :3].T + change[:3, 3]
+    tolerance = 1e-5 * max(1.0, float(np.abs(expected).max()))
+    moved_vertices = np.abs(probe_now - probe_then).max() > tolerance
+    if not (moved_vertices and np.abs(probe_now - expected).max() <= tolerance):
+        return False  # the object moved (or the mesh was edited): its space is the same
+    rest = mesh_data.read_rest(ob.data).astype(np.float64)
+    mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3])
+    undo_change = np.linalg.inv(change)
+    for item in settings.handles:
+        object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
+        object_bound = object_bound if object_bound.any() else then  # not taken yet: the one before
+        item.bind_object_matrix = as_blender_matrix(object_bound @ undo_change)
+    cache.drop(ob)
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = probe_now.ravel().tolist()
+    return True

@@ -1,0 +1,96 @@
+"""Writing a stage into the mesh: the chosen surface for the handles' current motion.
+
+``update`` is what Update, Bind, Live Edit and Follow Empties write through; it skips the write when
+the mesh already shows it (``only_if_changed``), so a depsgraph update that moved no handle costs a
+few matrix products. Stages and rotations are the core's names here (``enums``).
+"""
+
+import time
+
+import numpy as np
+
+from . import cache, enums, mesh_data
+from .binding import ensure_binding
+from .messages import tell, tell_warnings
+from .poses import handle_transforms
+from .space import follow_space_change, remember_space
+
+
+def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
+    """Write the chosen stage of ob from its Empties' current transforms; return True if written.
+
+    only_if_changed: skip the write when neither the stage, the rotations nor any transform changed
+    since the last one (the live paths); depsgraph: where to read the matrices (see
+    ``poses.handle_transforms``); rotations: ``"linear"`` or ``"rigid"`` instead of the object's
+    setting (the live policy's preview). Raises ``ValueError`` without touching the mesh when it
+    cannot update.
+    """
+    started = time.perf_counter()
+    settings = ob.detail_deform
+    rotations = rotations or enums.rotations(settings)
+    follow_space_change(ob)
+    transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
+    if only_if_changed and _shows(ob, transforms, rotations):
+        return False
+    binding = ensure_binding(ob)
+    stage = enums.stage(settings)
+    positions = stage_positions(binding, stage, transforms, rotations)
+    if not np.isfinite(positions).all():
+        raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
+    mesh_data.write_positions(ob.data, positions)
+    remember_space(ob, positions)
+    binding.shown = (stage, transforms, rotations)
+    settings.update_time = time.perf_counter() - started
+    return True
+
+
+def handles_moved(ob, depsgraph=None):
+    """Return True unless ob's mesh shows an update for the handles' current transforms."""
+    binding = cache.get(ob)
+    if binding is None or binding.shown is None or not ob.detail_deform.is_bound:
+        return True
+    return not np.array_equal(binding.shown[1], handle_transforms(ob, depsgraph))
+
+
+def _shows(ob, transforms, rotations):
+    """Return True if ob's mesh already shows its stage for ``(H, 4, 4)`` transforms (nothing to write).
+
+    The live paths ask this on every depsgraph update, before the topology check, so an update that
+    moved no handle (a selection, a viewport change) costs a few matrix products and nothing more.
+    """
+    binding = cache.get(ob)
+    if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
+        return False
+    if binding.stamp != ob.detail_deform.bind_stamp:  # undone or redone since
+        return False
+    shown_stage, shown_transforms, shown_rotations = binding.shown
+    return (
+        shown_stage == enums.stage(ob.detail_deform)
+        and shown_rotations == rotations
+        and np.array_equal(shown_transforms, transforms)
+    )
+
+
+def stage_positions(binding, stage, transforms, rotations):
+    """Return the ``(n, 3)`` positions of one stage (``core.STAGES``) for ``(H, 4, 4)`` transforms."""
+    deformer, layout = binding.deformer, binding.layout
+    unmoved = stage == "result" and layout.to_welded is not None and (transforms == np.eye(4)).all()
+    if stage == "rest" or unmoved:
+        return layout.rest  # exactly, also where seams were welded
+    if stage == "result":
+        positions = deformer.deform(transforms, out=binding.buffer, rotations=rotations)
+        layout.blend_into(positions, deformer.rest, transforms)
+    else:
+        positions = deformer.stage(stage, transforms, rotations=rotations)
+    return layout.unweld(positions)
+
+
+def show_stage_after_change(ob, context):
+    """A setting the mesh shows changed: show it at once if ob is bound (say why not otherwise)."""
+    if ob.detail_deform.is_bound:
+        try:
+            update(ob)
+        except ValueError as error:
+            tell(ob, str(error))
+        else:
+            tell_warnings(ob)
