@@ -4,7 +4,7 @@
         [--detail-size L|auto] [--rotations linear|rigid]
     python -m deform_addon.cli MESH --handles FILE.json -o OUT [--stage STAGE] [...]
 
-Without --detail-size and --rotations it runs the course's method exactly (detail size 0, linear).
+Without --detail-size and --rotations it runs the original method exactly (detail size 0, linear).
 
 Writes one summary line on stdout; each deformer warning as ``warning: ...`` and a problem with the
 input as one ``error: ...`` line (exit status 2) go through this module's logger to stderr.
@@ -22,7 +22,7 @@ from .core.smooth_rest import DEFAULT_DETAIL_EDGES, default_detail_size
 
 log = logging.getLogger(__name__)
 
-_EPILOG = """\
+_EPILOG = f"""\
 file formats:
   MESH, OUT   .off (ASCII OFF), .obj (v and f lines) or .ply (ascii or binary; OUT is
               written as ascii); the case of the extension does not matter. Polygons are
@@ -32,9 +32,9 @@ file formats:
               0 fixed (stays at rest), 1 free (solved for), 2 handle (moved by --def).
   --def       '#' comment lines, then 16 numbers: a 4x4 row-major affine matrix T that
               moves the label-2 vertices, p' = T [p; 1]; identity when left out.
-  --handles   JSON: {"handle_ids": [one int per vertex: -1 free, 0..H-1 its handle],
+  --handles   JSON: {{"handle_ids": [one int per vertex: -1 free, 0..H-1 its handle],
                      "transforms": [H 4x4 row-major matrices; optional, identity],
-                     "names": [H strings; optional]}
+                     "names": [H strings; optional]}}
 
 stages: rest (the input), smooth (the smooth rest surface B), smooth_deformed (B' after
 the move; smooth-deformed works too), result (the deformed mesh S' = B' + details; the default).
@@ -42,10 +42,11 @@ the move; smooth-deformed works too), result (the deformed mesh S' = B' + detail
 quality at large motions:
   --detail-size L   features smaller than L (mesh units) ride along as details, larger shape
                     stays in the smooth surface, so long thin parts do not collapse; 'auto' is
-                    five mean edge lengths (the extension's default); 0, the default here, is
-                    the course's method.
-  --rotations R     linear (the course, the default here) or rigid: as-rigid-as-possible steps
-                    after the linear move, so bends and twists turn like a rod (slower).
+                    {DEFAULT_DETAIL_EDGES:g} mean edge lengths (the extension's default); 0, the default here, is
+                    the original method exactly.
+  --rotations R     linear (the original method, the default here) or rigid: as-rigid-as-
+                    possible steps after the linear move, so bends and twists turn like a
+                    rod (slower).
 
 exit status: 0 done; 2 bad arguments or a file that cannot be read or written (one
 'error:' line on stderr).

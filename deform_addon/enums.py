@@ -6,7 +6,7 @@ one to the other calls ``to_core`` or ``to_panel``; ``stage`` and ``rotations`` 
 settings in the core's names. Importing this module does not import bpy.
 """
 
-#: Which surface of the method the mesh shows (the course's four pictures).
+#: Which surface of the method the mesh shows (the four pictures of the method, S, B, B' and S').
 STAGE_ITEMS = [
     ("RESULT", "Result", "S': the smooth deformed surface with the details added back"),
     ("REST", "Rest", "S: the mesh as it was bound"),
@@ -22,7 +22,11 @@ ROTATION_ITEMS = [
         "Bends and twists turn the surface like a real rod (as-rigid-as-possible steps after each move; "
         "slower: Live Edit shows Linear while a handle moves)",
     ),
-    ("LINEAR", "Linear", "The course's method: the smooth surface is linear in the handle transforms (fastest)"),
+    (
+        "LINEAR",
+        "Linear",
+        "Exact: the original method, the smooth surface is linear in the handle transforms (fastest)",
+    ),
 ]
 
 

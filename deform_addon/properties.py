@@ -13,6 +13,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from .core.smooth_rest import DEFAULT_DETAIL_EDGES
 from .enums import ROTATION_ITEMS, STAGE_ITEMS, to_panel
 from .follow_empties import follow_empties_switched
 from .poses import empty_assigned
@@ -77,7 +78,7 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
         name="Detail Size",
         description=(
             "Features smaller than this ride along as details; larger shape belongs to the smooth surface. "
-            "0 is the course's method. Changing it rebinds"
+            "0 is exact: the original method. Changing it rebinds"
         ),
         min=0.0,
         soft_max=10.0,
@@ -89,7 +90,7 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     )
     detail_size_auto: BoolProperty(
         name="Auto Detail Size",
-        description="Choose the detail size from the mesh at Bind (five mean edge lengths)",
+        description=f"Choose the detail size from the mesh at Bind ({DEFAULT_DETAIL_EDGES:g} mean edge lengths)",
         default=True,
         update=_redraw_stage,
     )

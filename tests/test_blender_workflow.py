@@ -16,6 +16,7 @@ from blender_scene import (
 from mathutils import Matrix
 
 from deform_addon.core import ROTATIONS, STAGES, Deformer
+from deform_addon.core.smooth_rest import DEFAULT_DETAIL_EDGES
 from deform_addon.enums import to_core, to_panel
 
 
@@ -76,6 +77,23 @@ def test_the_panel_offers_the_core_stages_and_rotations(extension):
         identifiers = [item.identifier for item in properties[prop].enum_items]
         assert sorted(to_core(identifier) for identifier in identifiers) == sorted(core_names)
         assert all(to_panel(to_core(identifier)) == identifier for identifier in identifiers)
+
+
+def test_the_tooltips_speak_to_an_artist_and_quote_the_default_detail_size(extension):
+    """No course exercise in the panel's tooltips; Auto's tooltip says the size it takes (``DEFAULT_DETAIL_EDGES``)."""
+    texts = []
+    for rna in settings_rna():
+        for prop in rna.properties:
+            texts += [prop.name, prop.description]
+            texts += [text for item in getattr(prop, "enum_items", ()) for text in (item.name, item.description)]
+    for name in dir(bpy.ops.object):
+        if name.startswith("detail_deform"):
+            operator = getattr(bpy.ops.object, name).get_rna_type()
+            texts += [operator.name, operator.description]
+    assert len(texts) > 60
+    assert not [text for text in texts if "course" in text.lower()]
+    auto = settings_rna()[0].properties["detail_size_auto"].description
+    assert f"{DEFAULT_DETAIL_EDGES:g} mean edge lengths" in auto
 
 
 def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):

@@ -10,6 +10,7 @@ from helpers_data import REPO, SURVEY_SCENARIOS
 
 from deform_addon.cli import main
 from deform_addon.core import Deformer, read_mesh, write_handles, write_mesh
+from deform_addon.core.smooth_rest import DEFAULT_DETAIL_EDGES
 
 #: Output format per scenario, so that every writer is run once through the command line.
 OUTPUT_NAMES = {"bar": "bar.off", "cactus": "cactus.obj", "cylinder": "cylinder.ply", "plane": "plane.OFF"}
@@ -157,6 +158,8 @@ def test_help_explains_the_formats():
     assert process.returncode == 0 and process.stderr == ""
     for words in ("--sel", "--handles", "handle_ids", "p' = T [p; 1]", "smooth-deformed", ".ply", "exit status"):
         assert words in process.stdout
+    auto = f"'auto' is {DEFAULT_DETAIL_EDGES:g} mean edge lengths"  # the constant, not a number typed again
+    assert auto in " ".join(process.stdout.split())
 
 
 def test_main_returns_the_status_in_process(tmp_path, capsys):
