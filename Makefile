@@ -14,10 +14,11 @@ find_python = $(or $(shell { python$(1) -c 'import sys; print(sys.executable)' |
   PYENV_VERSION=$$(pyenv versions --bare 2>/dev/null | grep -x '$(subst .,\.,$(1))\.[0-9]*' | sort -t. -k3 -n | tail -1) \
   python$(1) -c 'import sys; print(sys.executable)'; } 2>/dev/null),python$(1))
 
-.PHONY: help venv lint test test-fast demo bench package test-blender-4.2 test-blender-5.3 clean
+.PHONY: help venv lint test test-core test-fast demo bench package test-blender-4.2 test-blender-5.3 clean
 
 help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
+	@echo "make test-core the bpy-free tests alone (tests/core: the core, the command line, the files), in seconds"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
 	@echo "make bench     against Laplacian Deform: quality table and pictures, then speed table and plot, into out/bench/"
 	@echo "make package   fetch the wheels, validate and build one extension zip per platform into dist/"
@@ -43,6 +44,10 @@ lint: $(STAMP)
 
 test: lint
 	$(PY) -m pytest
+
+# tests/core imports no bpy, not even in a conftest: it passes in a venv without the bpy module.
+test-core: $(STAMP)
+	$(PY) -m pytest tests/core
 
 demo: $(STAMP)
 	$(PY) -m scripts.demo --out out/demo

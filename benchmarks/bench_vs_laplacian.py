@@ -31,8 +31,10 @@ import sys
 import time
 from pathlib import Path
 
+from scripts.survey import SCENARIOS
+
 from . import measure, pictures, report
-from .cases import SURVEY, build_case
+from .cases import build_case
 from .measure import laplacian_name, measure_core, measure_laplacian, measure_laplacian_in_child, measure_ours
 
 DEFAULT_SIZES = ["10000", "40000", "160000", "hand", "640000"]
@@ -148,7 +150,7 @@ def main(argv=None):
     print(f"# {machine}; {date}", flush=True)
 
     rows = run_rows(args) if args.sizes else []
-    quality_rows = [] if args.skip_quality else pictures.survey_pictures(args.out, list(SURVEY))
+    quality_rows = [] if args.skip_quality else pictures.survey_pictures(args.out, list(SCENARIOS))
     profile_path = profile_update(args.profile, 2, 10, args.out) if args.profile else None
     total = time.perf_counter() - started
 

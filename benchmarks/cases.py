@@ -6,14 +6,12 @@ benchmark, the Blender benchmarks and the tests measure the same thing.
 """
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from .meshes import bumpy_grid, lift_transforms, strip_handles
+from scripts.survey import COURSE, SCENARIOS
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-SURVEY = {"bar": "bar", "cactus": "cactus", "cylinder": "cylinder", "plane": "bumpy_plane"}
+from .meshes import bumpy_grid, lift_transforms, strip_handles
 
 
 @dataclass
@@ -61,7 +59,7 @@ def course_mesh(name):
     from deform_addon.core import read_mesh
 
     if name not in _mesh_cache:
-        _mesh_cache[name] = read_mesh(DATA / "course" / f"{name}.off")
+        _mesh_cache[name] = read_mesh(COURSE / f"{name}.off")
     return _mesh_cache[name]
 
 
@@ -71,11 +69,11 @@ def survey_case(name):
     from deform_addon.core import read_def, read_sel
     from deform_addon.core.handle_files import survey_handles, survey_transforms
 
-    mesh = SURVEY[name]
-    vertices, triangles = course_mesh(mesh)
-    ids = survey_handles(read_sel(DATA / "survey" / f"{name}.sel", len(vertices)))
-    pose = survey_transforms(ids, read_def(DATA / "survey" / f"{name}.def"))
-    return Case(f"{mesh} (course, survey handles)", vertices, triangles, ids, pose)
+    scenario = SCENARIOS[name]
+    vertices, triangles = course_mesh(scenario.mesh)
+    ids = survey_handles(read_sel(scenario.sel_path, len(vertices)))
+    pose = survey_transforms(ids, read_def(scenario.def_path))
+    return Case(f"{scenario.mesh} (course, survey handles)", vertices, triangles, ids, pose)
 
 
 # ------------------------------------------------------------------------------ the speed cases
@@ -215,7 +213,7 @@ def tube_scene(name, kind, degrees, radius=1.0, length=8.0, around=64, bump=0.06
 def quality_cases():
     """Return the quality benchmark's cases, in the order of its table."""
     return [
-        *(survey_case(name) for name in SURVEY),
+        *(survey_case(name) for name in SCENARIOS),
         tube_scene("bumpy tube bent 90", "bend", 90),
         tube_scene("bumpy tube bent 150", "bend", 150),
         tube_scene("bumpy tube twisted 180", "twist", 180),

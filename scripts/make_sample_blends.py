@@ -39,18 +39,15 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.cases import rotation_about
-from scripts import blender_session
+from scripts import blender_session, survey
+from scripts.survey import COURSE
 
 REPO = Path(__file__).resolve().parents[1]
-COURSE = REPO / "data" / "course"
-SURVEY = REPO / "data" / "survey"
 OUT = REPO / "sample_blends"
 
 REST_FRAME, POSE_FRAME = 1, 48
-#: Scenario -> survey file stem (``.sel``, ``.def``) for the four survey blends.
-SURVEY_SCENARIOS = {"bar": "bar", "cactus": "cactus", "cylinder": "cylinder", "bumpy_plane": "plane"}
-#: Every scenario, in the order the demo shows them.
-SCENARIOS = (*SURVEY_SCENARIOS, "woody-hi", "hand")
+#: Every scenario, in the order the demo shows them: the survey's four, named after their meshes.
+SCENARIOS = (*survey.BY_MESH, "woody-hi", "hand")
 #: From the object towards the camera, per scenario (world space); the rest use ``render.THREE_QUARTER``.
 VIEWS = {"woody-hi": (0.0, -1.0, 0.0), "hand": (0.6, -1.2, 1.1), "bumpy_plane": (0.4, -1.3, 1.0)}
 
@@ -230,9 +227,8 @@ def build_survey(scenario):
 
     from deform_addon.core.mesh_io import read_mesh
 
-    stem = SURVEY_SCENARIOS[scenario]
-    sel, pose_file = SURVEY / f"{stem}.sel", SURVEY / f"{stem}.def"
-    vertices, triangles = read_mesh(COURSE / f"{scenario}.off")
+    mesh_path, sel, pose_file = survey.BY_MESH[scenario].paths()
+    vertices, triangles = read_mesh(mesh_path)
     ob = new_mesh_object(scenario, vertices, triangles)
     result = bpy.ops.object.detail_deform_import_handles(filepath=str(sel), def_filepath=str(pose_file))
     handles = ob.detail_deform.handles
@@ -264,7 +260,7 @@ def build(scenario):
     from deform_addon.core.mesh_io import read_mesh
 
     bpy.ops.wm.read_homefile(use_empty=True)
-    if scenario in SURVEY_SCENARIOS:
+    if scenario in survey.BY_MESH:
         ob = build_survey(scenario)
     elif scenario == "woody-hi":
         vertices, triangles = read_mesh(COURSE / "woody-hi.off")

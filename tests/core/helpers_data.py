@@ -1,16 +1,13 @@
 """For the file tests: paths to the data shipped in data/ (see data/README.md) and file helpers."""
 
-from pathlib import Path
+from scripts.survey import COURSE, DATA, SCENARIOS, SURVEY
 
-REPO = Path(__file__).resolve().parents[1]
-COURSE = REPO / "data" / "course"
-SURVEY = REPO / "data" / "survey"
+REPO = DATA.parent
 
-#: The deformation survey's scenarios: name -> (mesh, labels .sel, pose .def).
-SURVEY_SCENARIOS = {
-    name: (COURSE / f"{mesh}.off", SURVEY / f"{name}.sel", SURVEY / f"{name}.def")
-    for name, mesh in (("bar", "bar"), ("cactus", "cactus"), ("cylinder", "cylinder"), ("plane", "bumpy_plane"))
-}
+#: The deformation survey's scenarios (``scripts.survey``): name -> (mesh, labels .sel, pose .def).
+SURVEY_SCENARIOS = {name: scenario.paths() for name, scenario in SCENARIOS.items()}
+
+__all__ = ["COURSE", "REPO", "SURVEY", "SURVEY_SCENARIOS", "header_counts", "one_sentence_naming", "wrote"]
 
 
 def wrote(tmp_path, name, content):

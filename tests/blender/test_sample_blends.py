@@ -12,27 +12,23 @@ import numpy as np
 import pytest
 
 from deform_addon.core.handle_files import read_def, read_sel
+from scripts import survey
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = Path(__file__).resolve().parents[2]
 BLENDS = REPOSITORY / "sample_blends"
-SURVEY = REPOSITORY / "data" / "survey"
 REST_FRAME, POSE_FRAME = 1, 48
 
-#: scenario -> (vertex count, {vertex group of each handle: has an Empty}, survey file stem or None)
+#: scenario -> (vertex count, {vertex group of each handle: has an Empty}); the survey's scenarios are
+#: named after their mesh (``survey.BY_MESH``).
 EXPECTED = {
-    "bar": (6084, {"fixed": False, "handle": True}, "bar"),
-    "cactus": (5261, {"fixed": False, "handle": True}, "cactus"),
-    "cylinder": (4802, {"fixed": False, "handle": True}, "cylinder"),
-    "bumpy_plane": (40401, {"fixed": False, "handle": True}, "plane"),
-    "woody-hi": (
-        2642,
-        {"head": True, "hand.R": True, "hand.L": True, "foot.R": True, "foot.L": True},
-        None,
-    ),
+    "bar": (6084, {"fixed": False, "handle": True}),
+    "cactus": (5261, {"fixed": False, "handle": True}),
+    "cylinder": (4802, {"fixed": False, "handle": True}),
+    "bumpy_plane": (40401, {"fixed": False, "handle": True}),
+    "woody-hi": (2642, {"head": True, "hand.R": True, "hand.L": True, "foot.R": True, "foot.L": True}),
     "hand": (
         14347,
         {"wrist": False, "tip.index": True, "tip.middle": True, "tip.ring": True, "tip.little": True},
-        None,
     ),
 }
 
@@ -44,7 +40,19 @@ def test_every_scenario_has_a_committed_blend():
 @pytest.fixture(params=sorted(EXPECTED))
 def sample(request, empty_scene):
     """Open one sample blend; return ``(scenario, mesh object)``."""
-    scenario = request.param
+    yield request.param, _open(request.param)
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+@pytest.fixture(params=sorted(survey.BY_MESH))
+def survey_sample(request, empty_scene):
+    """Open the sample blend of one survey scenario; return ``(its survey.Scenario, mesh object)``."""
+    yield survey.BY_MESH[request.param], _open(request.param)
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def _open(scenario):
+    """Open the sample blend ``scenario``; return its mesh object, made the active, selected one."""
     path = BLENDS / f"{scenario}.blend"
     if not path.exists():
         pytest.fail(f"{path} is missing: run make sample-blends")
@@ -55,8 +63,7 @@ def sample(request, empty_scene):
         other.select_set(False)
     ob.select_set(True)
     bpy.context.view_layer.objects.active = ob
-    yield scenario, ob
-    bpy.ops.wm.read_homefile(use_empty=True)
+    return ob
 
 
 def positions(ob):
@@ -91,7 +98,7 @@ def test_saved_by_the_oldest_supported_blender(sample):
 
 def test_opens_ready_to_bind_with_its_handles(sample):
     scenario, ob = sample
-    n_vertices, groups, _stem = EXPECTED[scenario]
+    n_vertices, groups = EXPECTED[scenario]
     settings = ob.detail_deform
     assert len(ob.data.vertices) == n_vertices
     size = float(np.ptp(positions(ob), axis=0).max())
@@ -114,15 +121,12 @@ def test_opens_ready_to_bind_with_its_handles(sample):
         np.testing.assert_allclose(at_rest[:3, 3], 0.0, atol=1e-6 * max(1.0, size), err_msg="at rest on frame 1")
 
 
-def test_survey_pose_at_frame_48_is_the_def_matrix(sample):
-    scenario, ob = sample
-    stem = EXPECTED[scenario][2]
-    if stem is None:
-        pytest.skip("not a survey scenario")
+def test_survey_pose_at_frame_48_is_the_def_matrix(survey_sample):
+    scenario, ob = survey_sample
     bpy.context.scene.frame_set(POSE_FRAME)
     (item,) = [item for item in ob.detail_deform.handles if item.empty is not None]
-    np.testing.assert_allclose(motion(ob, item), read_def(SURVEY / f"{stem}.def"), atol=1e-5)
-    labels = read_sel(SURVEY / f"{stem}.sel", len(ob.data.vertices))
+    np.testing.assert_allclose(motion(ob, item), read_def(scenario.def_path), atol=1e-5)
+    labels = read_sel(scenario.sel_path, len(ob.data.vertices))
     by_group = {item.vertex_group: group_members(ob, item.vertex_group) for item in ob.detail_deform.handles}
     np.testing.assert_array_equal(by_group["fixed"], np.flatnonzero(labels == 0))
     np.testing.assert_array_equal(by_group["handle"], np.flatnonzero(labels == 2))

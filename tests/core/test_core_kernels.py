@@ -10,13 +10,8 @@ from deform_addon.core import Deformer, frames, kernels
 from deform_addon.core.normals import VertexNormals
 from deform_addon.core.smooth_rest import default_detail_size
 
+# Without numba these compare nothing; test_numba_is_installed fails then, where make installed it.
 pytestmark = pytest.mark.skipif(kernels.decoder() is None, reason="numba is not installed")
-
-
-def test_numba_is_installed_where_make_installs_it():
-    """Every requirements file pins numba, so the suite runs the compiled path (and this file) for real."""
-    assert kernels.decoder() is not None and kernels.rigid_fit() is not None
-    assert kernels.describe().startswith("detail decode and rigid fit compiled by numba ")
 
 
 @pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))

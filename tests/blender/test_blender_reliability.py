@@ -14,11 +14,11 @@ from blender_scene import (
     positions,
     two_handle_grid,
 )
-from helpers_data import COURSE, SURVEY_SCENARIOS
 from mathutils import Euler, Matrix
 
 from deform_addon.core import Deformer, read_def, read_mesh, read_sel
 from deform_addon.core.handle_files import survey_handles
+from scripts.survey import COURSE, SCENARIOS
 
 
 def expected_result(ob, rest, ids, empties_and_bind):
@@ -269,7 +269,7 @@ def test_save_and_reload_rebuilds_the_binding_from_the_file(empty_scene, tmp_pat
 
 @pytest.mark.parametrize("name", ["bar", "cylinder"])
 def test_imported_survey_handles_reproduce_the_core_result(empty_scene, name):
-    mesh_path, sel_path, def_path = SURVEY_SCENARIOS[name]
+    mesh_path, sel_path, def_path = SCENARIOS[name].paths()
     vertices, triangles = read_mesh(mesh_path)
     ob = mesh_object(name, vertices, triangles)
     ob.rotation_euler = (0.4, 0.0, 1.0)  # the .def acts in the mesh's own space
