@@ -41,6 +41,7 @@ $(STAMP): $(REQUIREMENTS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 test: lint
 	$(PY) -m pytest
