@@ -13,33 +13,17 @@ from bpy.props import (
     StringProperty,
 )
 
+from .core.smooth_rest import DEFAULT_DETAIL_EDGES
+from .enums import ROTATION_ITEMS, STAGE_ITEMS, to_panel
+from .follow_empties import follow_empties_switched
+from .poses import empty_assigned
+from .update import show_stage_after_change
+
 IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-
-#: Which surface of the method the mesh shows (the course's four pictures).
-STAGE_ITEMS = [
-    ("RESULT", "Result", "S': the smooth deformed surface with the details added back"),
-    ("REST", "Rest", "S: the mesh as it was bound"),
-    ("SMOOTH", "Smooth", "B: the rest mesh with its details smoothed away"),
-    ("SMOOTH_DEFORMED", "Smooth Deformed", "B': the smooth surface deformed by the handles, without details"),
-]
-
-
-#: How the smooth surface follows rotations of the handles.
-ROTATION_ITEMS = [
-    (
-        "RIGID",
-        "Rigid",
-        "Bends and twists turn the surface like a real rod (as-rigid-as-possible steps after each move; "
-        "slower: Live Edit shows Linear while a handle moves)",
-    ),
-    ("LINEAR", "Linear", "The course's method: the smooth surface is linear in the handle transforms (fastest)"),
-]
 
 
 def _redraw_stage(settings, context):
-    from . import binding
-
-    binding.show_stage_after_change(settings.id_data, context)
+    show_stage_after_change(settings.id_data, context)
 
 
 def _edit_detail_size(settings, context):
@@ -48,15 +32,11 @@ def _edit_detail_size(settings, context):
 
 
 def _assign_empty(item, context):
-    from . import binding
-
-    binding.empty_assigned(item.id_data)
+    empty_assigned(item.id_data)
 
 
 def _toggle_follow_empties(settings, context):
-    from . import binding
-
-    binding.follow_empties_switched(settings.id_data, context)
+    follow_empties_switched(settings.id_data, context)
 
 
 class DetailDeformHandle(bpy.types.PropertyGroup):
@@ -93,12 +73,12 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
 
     handles: CollectionProperty(type=DetailDeformHandle)
     active_handle_index: IntProperty(name="Active Handle")
-    stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default="RESULT", update=_redraw_stage)
+    stage: EnumProperty(name="Stage", items=STAGE_ITEMS, default=to_panel("result"), update=_redraw_stage)
     detail_size: FloatProperty(
         name="Detail Size",
         description=(
             "Features smaller than this ride along as details; larger shape belongs to the smooth surface. "
-            "0 is the course's method. Changing it rebinds"
+            "0 is exact: the original method. Changing it rebinds"
         ),
         min=0.0,
         soft_max=10.0,
@@ -110,11 +90,11 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     )
     detail_size_auto: BoolProperty(
         name="Auto Detail Size",
-        description="Choose the detail size from the mesh at Bind (five mean edge lengths)",
+        description=f"Choose the detail size from the mesh at Bind ({DEFAULT_DETAIL_EDGES:g} mean edge lengths)",
         default=True,
         update=_redraw_stage,
     )
-    rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default="RIGID", update=_redraw_stage)
+    rotations: EnumProperty(name="Rotations", items=ROTATION_ITEMS, default=to_panel("rigid"), update=_redraw_stage)
     follow_empties: BoolProperty(
         name="Follow Empties",
         description="Follow the Empties on every change and frame, like a modifier (the object must be bound)",
