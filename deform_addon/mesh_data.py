@@ -51,8 +51,8 @@ def read_triangles(mesh):
 class Topology:
     """What the topology check compares: the vertex and face counts and every corner's vertex.
 
-    Reads the corner-vertex attribute in one bulk copy (0.3 ms at 160k vertices; going through
-    ``mesh.loops`` instead costs 30 times more), so every update can afford it.
+    Reads the corner-vertex attribute in one bulk copy (much cheaper than reading ``mesh.loops``), so
+    every update can afford it.
     """
 
     def __init__(self, mesh):
@@ -66,7 +66,7 @@ class Topology:
         return f"{n_vertices}:{n_faces}:{len(self.corners)}:{zlib.crc32(self.corners):08x}"
 
     def same_as(self, mesh):
-        """Return True if the mesh has exactly these counts and corners (3 times faster than the checksum).
+        """Return True if the mesh has exactly these counts and corners (a comparison: cheaper than the checksum).
 
         The corners are read into a buffer kept for the next call: a fresh one on every update cost
         as much again as the comparison, in page faults.
@@ -121,7 +121,7 @@ def group_weights(ob, group_names):
     """Return ``(len(group_names), n)`` float32 weights of the named vertex groups (0 where absent).
 
     A name that is no vertex group of ``ob`` gives a row of zeros. This holds the add-on's only
-    per-vertex loop: Blender has no bulk read of vertex group weights (about 0.1 s at 160k vertices).
+    per-vertex loop: Blender has no bulk read of vertex group weights, and only Bind reads them.
     """
     groups = [ob.vertex_groups.get(name) if name else None for name in group_names]
     wanted = {group.index for group in groups if group is not None}

@@ -58,7 +58,7 @@ class DetailBlock:
     def _inputs_of_kernel(self):
         """Return the arguments of ``kernels.decoder()`` after the positions, up to the output.
 
-        Indices go as int32 (the kernel is bound by memory traffic: 45 MB a move at 160k vertices).
+        Indices go as int32: the kernel is bound by memory traffic, and they halve the indices' share.
         """
         if self._kernel_inputs is None:
             *normal_inputs, face_normals = self.normals.compiled_inputs()

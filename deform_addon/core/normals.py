@@ -1,8 +1,7 @@
 """Area-weighted unit vertex normals, as a precomputed sparse operator (a move recomputes them).
 
 Coordinates here are stored by axis, ``(3, n)`` arrays, so that every arithmetic step runs over
-contiguous memory: on the 40k-vertex bumpy plane this makes a normal update four times faster than
-the same code on ``(n, 3)`` rows.
+contiguous memory (on ``(n, 3)`` rows, each axis is a strided column).
 """
 
 import copy

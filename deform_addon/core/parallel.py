@@ -1,7 +1,7 @@
 """A pass over the mesh in a few contiguous pieces at once, on the process's worker threads.
 
-numpy and scipy release the interpreter lock in their array loops, so on a 2-core machine two halves
-of a pass take about 60% of the time of the whole.
+numpy and scipy release the interpreter lock in their array loops, so the pieces of a pass run on
+several cores at once.
 """
 
 import os

@@ -24,7 +24,7 @@ def weld(vertices, triangles, tolerance):
     triangles = np.asarray(triangles, dtype=np.int64)
     n = len(vertices)
     in_a_triangle = np.zeros(n, dtype=bool)
-    in_a_triangle[triangles] = True  # a mask, not np.unique: no sort (0.25 s at 1M vertices)
+    in_a_triangle[triangles] = True  # a mask, not np.unique: no sort of every corner
     used = np.flatnonzero(in_a_triangle)
     pairs = cKDTree(vertices[used]).query_pairs(float(tolerance), output_type="ndarray") if len(used) else []
     if not len(pairs):

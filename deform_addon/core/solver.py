@@ -1,9 +1,8 @@
 """Sparse Cholesky factorisation of the constrained bi-Laplacian, once per handle set.
 
-Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (README, "Choice of solver"):
-``cvxopt.cholmod`` (supernodal; on this project's 2-core machine it factors the 160k-vertex system in
-0.74 s against cholespy's 3.16 s) where its wheel loads, and ``cholespy`` otherwise (its wheels cover
-older macOS releases than cvxopt's).
+Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (``benchmarks/bench_solvers.py``):
+``cvxopt.cholmod`` (supernodal, the faster factor of the two) where its wheel loads, and ``cholespy``
+otherwise (its wheels cover older macOS releases than cvxopt's).
 """
 
 import numpy as np
@@ -42,8 +41,8 @@ class SparseCholesky:
     matrix: scipy sparse, symmetric (only its lower triangle is read); backend: one of ``BACKENDS``,
     the first by default; lower: matrix is already its lower triangle as sorted CSC float64
     (``lower_triangle``), which is then taken as it is, without a copy (cholespy keeps it, and
-    ``refactor_with_diagonal`` changes its values): at a million vertices a copy and the full matrix
-    cost 360 MB at the peak. diagonal: optional ``(n,)``; the factor is then of ``matrix +
+    ``refactor_with_diagonal`` changes its values): a copy and the full matrix would both sit in
+    memory at the peak of a large bind. diagonal: optional ``(n,)``; the factor is then of ``matrix +
     diag(diagonal)``, and ``refactor_with_diagonal`` can still go back to the matrix itself.
     """
 
@@ -72,7 +71,7 @@ class SparseCholesky:
             if diagonal is not None:  # the matrix's own values again (cvxopt has its copy)
                 lower_part.data[self._diagonal_at] = self._own_diagonal
         # cvxopt holds the values in the same (column) order, so its copy is all a refactor needs and
-        # the scipy one is let go (120 MB at a million vertices); cholespy keeps none, so it stays.
+        # the scipy one is let go (a second copy of the values); cholespy keeps none, so it stays.
         cvxopt_has_all = self.backend == "cvxopt" and len(self._triplets.V) == lower_part.nnz
         self._lower = None if cvxopt_has_all else lower_part
 
@@ -107,7 +106,7 @@ class SparseCholesky:
 
         right_sides: ``(n,)`` or ``(n, k)``, dense or (for ``(n, k)``) scipy sparse. cvxopt solves
         one column of a dense right side at a time, but a sparse one in blocks of four (CHOLMOD's
-        ``cholmod_spsolve``): 2.3 times faster per column at 160k vertices, so several columns go that way.
+        ``cholmod_spsolve``), which is faster per column, so several columns go that way.
         """
         if sp.issparse(right_sides) and self.backend == "cvxopt":
             columns = _cvxopt_triplets(right_sides.astype(np.float64))

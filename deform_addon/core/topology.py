@@ -14,7 +14,7 @@ def face_shape(vertices, triangles):
 
     vertices: ``(n, 3)`` float; triangles: ``(m, 3)`` int. Computed by axis over contiguous memory.
     """
-    by_axis = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)  # contiguous rows: 2x faster takes
+    by_axis = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)  # contiguous rows: faster takes
     a, b, c = (np.take(by_axis, triangles[:, k], axis=1) for k in range(3))
     ab, ac, bc = b - a, c - a, c - b
     normal = np.stack([ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2], ab[0] * ac[1] - ab[1] * ac[0]])
