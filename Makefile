@@ -20,7 +20,7 @@ help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
 	@echo "make test-core the bpy-free tests alone (tests/core: the core, the command line, the files), in seconds"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
-	@echo "make bench     against Laplacian Deform (and libigl ARAP on real meshes): quality tables and pictures, then speed, into out/bench/"
+	@echo "make bench     against Laplacian Deform (and libigl ARAP on real meshes): quality, then speed, into out/bench/; then docs/benchmarks.md"
 	@echo "make package   fetch the wheels, validate and build one extension zip per Blender range and platform into dist/"
 	@echo "make test-fast lint and the suite without the tests marked slow (the install test, the 640k mesh)"
 	@echo "make test-blender-4.2  the suite on Blender 4.2's bpy module (in .venv-4.2)"
@@ -57,6 +57,7 @@ bench: $(STAMP)
 	$(PY) -m benchmarks.bench_quality --out out/bench
 	$(PY) -m benchmarks.bench_real --out out/bench
 	$(PY) -m benchmarks.bench_vs_laplacian --out out/bench
+	$(PY) -m benchmarks.page --bench out/bench --page docs/benchmarks.md --images docs/images
 
 package: $(STAMP)
 	$(PY) -m scripts.package --dist dist
