@@ -82,7 +82,7 @@ def quality_markdown(results):
 
 
 def compact_markdown(results):
-    """One row per case, one column per method: ``largest / 99th / 1st pct, folded`` (the benchmark page's compact table)."""
+    """One row per case, one column per method: ``largest / 99th / 1st pct, folded`` (the compact table)."""
     methods = list(results[0][1])
     header = "| case | " + " | ".join(method.replace("ours: ", "") for method in methods) + " |"
     lines = [header, "| --- |" + " ---: |" * len(methods)]
