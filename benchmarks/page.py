@@ -56,9 +56,9 @@ SECTIONS = (
         "settings and through Blender's Laplacian Deform modifier (a Hook per moving handle, 1 and 3 "
         "iterations), measured on the evaluated mesh at the full pose. Largest, 99th and 1st percentile: "
         "the ratio of deformed to rest edge length over the mesh's edges (1 is unstretched). Folded: "
-        "triangles that turn against their neighbours, beyond those of the rest mesh. Handle miss: the "
-        "largest distance of a handle vertex from its target, over the bounding box diagonal. The speed "
-        "rows at the end bind and update bumpy grids through the operators.",
+        "triangles whose normal points against those around their corners, beyond the rest mesh's. "
+        "Handle miss: the largest distance of a handle vertex from its target, over the bounding box "
+        "diagonal. The speed rows at the end bind and update bumpy grids through the operators.",
         sheets="large_motion_*.png",
         sheets_show="rest, the original method (detail size 0, Linear), the defaults (Auto, Rigid), "
         "Laplacian Deform (3 iterations)",
@@ -208,8 +208,8 @@ def assemble(bench, page, images, now=None, version=None, revision=None, package
         "",
         "# Benchmarks",
         "",
-        f"Generated on {now:%Y-%m-%d %H:%M} UTC from the outputs in `{bench_name(bench)}/` for Detail Deform "
-        f"{version or addon_version()} at commit {revision or commit()}. Installed where it was generated: "
+        f"Generated on {now:%Y-%m-%d %H:%M} UTC from the outputs in `{bench_name(bench)}/`, in a checkout of "
+        f"Detail Deform {version or addon_version()} at commit {revision or commit()}. Installed there: "
         f"{packages or package_versions()}. Each section names the machine and the date of its own run. "
         "`make bench` runs the three benchmarks below and then writes this page; the figures are what "
         "they printed, on that machine that day.",

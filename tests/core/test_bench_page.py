@@ -47,7 +47,7 @@ def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(
     text, copied, missing, docs = assemble(tmp_path, {"quality.md": QUALITY, "real.md": REAL, "table.md": SPEED})
     assert text.splitlines()[0] == page.OPENING
     assert "do not edit this page by hand" in page.OPENING
-    assert "Generated on 2026-12-17 06:00 UTC" in text and "Detail Deform 9.9.9 at commit abc1234" in text
+    assert "Generated on 2026-12-17 06:00 UTC" in text and "Detail Deform 9.9.9 at commit abc1234." in text
     assert missing == [] and "Missing" not in text
     # each output under its section, headings two levels down, tables and machine lines as written
     assert text.index("## Quality at large motions\n") < text.index("## Real meshes") < text.index("## Speed against")
