@@ -53,8 +53,9 @@ SECTIONS = (
         "Quality at large motions",
         "benchmarks.bench_quality",
         "Bends, twists and the deformation survey's four scenarios, each through our operators in three "
-        "settings and through Blender's Laplacian Deform modifier (a Hook per moving handle, 1 and 3 "
-        "iterations), measured on the evaluated mesh at the full pose. Largest, 99th and 1st percentile: "
+        "settings ('course' is the original method of the course exercise: detail size 0, Linear) and "
+        "through Blender's Laplacian Deform modifier (a Hook per moving handle, 1 and 3 iterations), "
+        "measured on the evaluated mesh at the full pose. Largest, 99th and 1st percentile: "
         "the ratio of deformed to rest edge length over the mesh's edges (1 is unstretched). Folded: "
         "triangles whose normal points against those around their corners, beyond the rest mesh's. "
         "Handle miss: the largest distance of a handle vertex from its target, over the bounding box "
@@ -109,7 +110,7 @@ def section_text(section, bench, images, page):
     if not source.is_file():
         lines.append(
             f"**Missing:** `{bench_name(bench)}/{section.output}` was not there when this page was generated, "
-            f"so {', '.join(section.tables)} are not on it. `make bench` writes it (`{command}`)."
+            f"so {listed(section.tables)} are not on it. `make bench` writes it (`{command}`)."
         )
         return "\n".join(lines), []
     link = relative(images, page.parent)
@@ -136,6 +137,11 @@ def section_text(section, bench, images, page):
         lines += ["", f"Pictures (left to right: {section.sheets_show}):", ""]
         lines += [f"![{caption(sheet, prefix)}]({copy_picture(sheet.name)})" for sheet in sheets]
     return "\n".join(lines), copied
+
+
+def listed(things):
+    """Return ``a, b and c``."""
+    return f"{', '.join(things[:-1])} and {things[-1]}" if len(things) > 1 else "".join(things)
 
 
 def bench_name(bench):
@@ -215,7 +221,7 @@ def assemble(bench, page, images, now=None, version=None, revision=None, package
         "they printed, on that machine that day.",
     ]
     if missing:
-        names = "; ".join(f"{', '.join(section.tables)} (`{section.output}`)" for section in missing)
+        names = "; ".join(f"{listed(section.tables)} (`{section.output}`)" for section in missing)
         head += ["", f"**Missing from this page:** {names}. Run `make bench` to write them."]
     contents = [f"- [{section.title}](#{anchor(section.title)})" for section in SECTIONS]
     text = "\n".join(head + ["", *contents, ""]) + "\n" + "\n\n".join(parts) + "\n"
