@@ -90,19 +90,10 @@ class RigidRefinement:
         ``(4, n_f)`` and ``(4, n_c)`` unit quaternions: the first step then takes these rotations
         instead of fitting them to the start positions (which need not be given then: pass zeros).
         """
-        p = np.hstack([free_t, fixed_t[:, self.fixed_used]]).astype(np.float64)
-        n_free = len(self.free)
-        fixed_part = self._coupling @ p[:, n_free:].T  # K_fc p_c, (n_f, 3)
-        quaternions = None
-        if start_free is not None:
-            quaternions = np.hstack([start_free, start_fixed[:, self.fixed_used]])
-        for step in range(iterations):
-            if step == 0 and quaternions is not None:
-                rotations = _rotation_matrices(quaternions)
-            else:
-                rotations, quaternions = self._fit_rotations(p, quaternions)
-            p[:, :n_free] = self.factor.solve(self._right_side(rotations, fixed_part)).T
-        return p[:, :n_free]
+        iterate = RigidIterate(self, free_t, fixed_t, start_free, start_fixed)
+        for _ in range(iterations):
+            iterate.step()
+        return iterate.free_positions
 
     def _fit_rotations(self, p, quaternions):
         """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``
@@ -153,6 +144,60 @@ class RigidRefinement:
         inputs = (rotations, *self._energy.ring, self._energy.right_terms, fixed_part)
         _in_pieces(compiled.right_side, self._free_pieces, inputs, (right,))
         return right
+
+
+class RigidIterate:
+    """The state of one as-rigid-as-possible refinement, taken a step at a time.
+
+    ``RigidRefinement.refine`` is a fixed number of steps of one; a live path keeps one across the
+    moves of a drag instead, and retargets it (``retarget``) so that each move starts from the last
+    move's positions and rotations. Arguments as for ``refine``.
+    """
+
+    def __init__(self, refinement, free_t, fixed_t, start_free=None, start_fixed=None):
+        self._system = refinement
+        self._positions = np.hstack([free_t, fixed_t[:, refinement.fixed_used]]).astype(np.float64)
+        self._n_free = len(refinement.free)
+        self._fixed_part = refinement._coupling @ self._positions[:, self._n_free :].T  # K_fc p_c, (n_f, 3)
+        self._quaternions = None
+        self._impose_first = start_free is not None
+        if self._impose_first:
+            self._quaternions = np.hstack([start_free, start_fixed[:, refinement.fixed_used]])
+        self.steps = 0
+
+    @property
+    def free_positions(self):
+        """The free vertices' positions after the steps so far, ``(3, n_f)`` (a view: copy to keep)."""
+        return self._positions[:, : self._n_free]
+
+    def step(self):
+        """Take one step: fit the rotations (or take the given or turned ones), then solve."""
+        system = self._system
+        if self.steps == 0 and self._impose_first:
+            rotations = _rotation_matrices(self._quaternions)
+        else:
+            rotations, self._quaternions = system._fit_rotations(self._positions, self._quaternions)
+        self._positions[:, : self._n_free] = system.factor.solve(system._right_side(rotations, self._fixed_part)).T
+        self.steps += 1
+
+    def retarget(self, fixed_t, turn_free=None, turn_fixed=None, shift=None):
+        """Move the fixed vertices to new ``(3, n_c)`` targets; the next step starts from the state the
+        last one left.
+
+        turn_free, turn_fixed: optional ``(4, n_f)``, ``(4, n_c)`` unit quaternions that turn the last
+        rotations before the next fit starts from them (a handle turned between two moves turns its
+        surroundings' rotations with it). shift: an optional ``(3, n_f)`` offset of the free vertices
+        (the linear result's change between the two moves).
+        """
+        fixed_used = self._system.fixed_used
+        self._positions[:, self._n_free :] = fixed_t[:, fixed_used]
+        self._fixed_part = self._system._coupling @ self._positions[:, self._n_free :].T
+        if shift is not None:
+            self._positions[:, : self._n_free] += shift
+        if turn_free is not None and self._quaternions is not None:
+            turn = np.hstack([turn_free, turn_fixed[:, fixed_used]])
+            self._quaternions = _quaternion_product(turn, self._quaternions)
+        self._impose_first = self._impose_first and self.steps == 0
 
 
 class _SpokesAndRims:
@@ -332,6 +377,20 @@ def _horn_matrix(c):
         combine(u, v, out=horn[a, b])
         horn[b, a] = horn[a, b]
     return horn
+
+
+def _quaternion_product(a, b):
+    """Return the ``(4, n)`` products ``a b`` of ``(4, n)`` quaternions (w, x, y, z): b, then a."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def _rotation_matrices(q):

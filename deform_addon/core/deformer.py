@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import kernels
-from .arap import RigidRefinement, blended_rotations
+from .arap import RigidIterate, RigidRefinement, _quaternion_product, blended_rotations
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .details import Details
@@ -268,12 +268,17 @@ class Deformer:
         n_free = len(self._free)
         smooth_free = smooth_work[:, :n_free]
         np.matmul(stacked_transforms(transforms).T, self._phi_t, out=smooth_free)
+        self._handle_targets_into(transforms, smooth_work)
+        return smooth_free
+
+    def _handle_targets_into(self, transforms, work):
+        """Write the handle vertices' targets ``T_h [X; 1]`` into their columns of ``(3, n)`` work."""
+        n_free = len(self._free)
         bounds = self._handle_bounds
         for h in range(self.n_handles):
             block = slice(bounds[h], bounds[h + 1])
             columns = slice(n_free + bounds[h], n_free + bounds[h + 1])
-            np.matmul(transforms[h, :3, :], self._handle_rest_t[:, block], out=smooth_work[:, columns])
-        return smooth_free
+            np.matmul(transforms[h, :3, :], self._handle_rest_t[:, block], out=work[:, columns])
 
     def _gather(self, work, out=None):
         """Return the ``(n, 3)`` positions of the ``(3, n)`` work columns in the mesh's order (into out)."""
@@ -287,21 +292,35 @@ class Deformer:
 
         The handle columns hold the targets already. surface: ``"rest"`` keeps S rigid (the result),
         ``"smooth"`` keeps B rigid (the smooth deformed stage); transforms: the checked ``(H, 4, 4)``.
-        The first step takes the handles' rotations blended with the basis's weights (a twist then
-        turns instead of pinching, and the start positions do not matter); the others fit them.
         """
-        rigid = self._rigid_system(surface)
-        n_free = len(self._free)
+        iterate = self._start_rigid(work, surface, transforms)
+        for _ in range(self.rigid_iterations):
+            iterate.step()
+        work[:, : len(self._free)] = iterate.free_positions
+
+    def _start_rigid(self, work, surface, transforms):
+        """Return the ``arap.RigidIterate`` from the ``(3, n)`` work columns (free: the start, handles:
+        the targets). The first step takes the handles' rotations blended with the basis's weights (a
+        twist then turns instead of pinching, and the start positions do not matter); the others fit them.
+        """
+        return RigidIterate(
+            self._rigid_system(surface),
+            work[:, : len(self._free)],
+            work[:, self._constrained_columns],
+            *self._blended_rotations(transforms),
+        )
+
+    def _blended_rotations(self, transforms):
+        """Return the ``(4, n_f)`` and ``(4, n_c)`` quaternions of the handles' rotations blended with
+        the basis's weights at the free vertices, and each handle vertex's own handle's."""
         weights = self._phi_t[3::4]  # (H, n_f); each column sums to 1
         own_handle = np.zeros((self.n_handles, len(self._constrained)))
         own_handle[self.handle_ids[self._constrained], np.arange(len(self._constrained))] = 1.0
-        work[:, :n_free] = rigid.refine(
-            work[:, :n_free],
-            work[:, self._constrained_columns],
-            self.rigid_iterations,
-            start_free=blended_rotations(transforms, weights),
-            start_fixed=blended_rotations(transforms, own_handle),
-        )
+        return blended_rotations(transforms, weights), blended_rotations(transforms, own_handle)
+
+    def rigid_steps(self, transforms):
+        """Return a ``RigidSteps``: the Rigid result for ``(H, 4, 4)`` transforms, a step at a time."""
+        return RigidSteps(self, transforms)
 
     def _rigid_system(self, surface):
         """Return the ``RigidRefinement`` keeping S (``"rest"``) or B (``"smooth"``) rigid, built once.
@@ -414,6 +433,79 @@ class Deformer:
     def basis(self):
         """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
         return self._phi_t.T
+
+
+class RigidSteps:
+    """The Rigid result of a ``Deformer`` taken a step at a time, for the live paths.
+
+    Made by ``Deformer.rigid_steps(transforms)``, it starts as ``deform(transforms, rotations="rigid")``
+    does, and after ``deformer.rigid_iterations`` steps ``result()`` is that result to the last bit.
+    ``retarget`` moves the handles to a new pose and keeps the free vertices and the rotations where
+    the last step left them, so that a drag takes a step or two per move from the last move's state
+    (warm starts) instead of all of them from the start. It holds its own work arrays, so moves of
+    the deformer between its steps do not disturb it; each step takes the deformer's lock.
+    """
+
+    def __init__(self, deformer, transforms):
+        self._deformer = deformer
+        self.transforms = check_transforms(transforms, deformer.n_handles)
+        with deformer._lock:
+            self._work = np.empty_like(deformer._result_work)
+            self._work[...] = deformer._result_work  # the vertices kept at rest
+            deformer._smooth_into(self.transforms, self._work)  # the linear B' as the start
+            self._iterate = deformer._start_rigid(self._work, "rest", self.transforms) if len(deformer._free) else None
+            self._blended = deformer._blended_rotations(self.transforms) if len(deformer._free) else None
+
+    @property
+    def steps(self):
+        """How many steps were taken since the start (``retarget`` does not reset it)."""
+        return 0 if self._iterate is None else self._iterate.steps
+
+    def step(self):
+        """Take one as-rigid-as-possible step (nothing where no vertex is free)."""
+        if self._iterate is not None:
+            with self._deformer._lock:
+                self._iterate.step()
+
+    def retarget(self, transforms):
+        """Move the handles to ``(H, 4, 4)`` transforms; the next step starts from where this one is.
+
+        The free vertices move by the change of the linear result, and the last rotations turn by the
+        change of the blended handle rotations before the next fit starts from them. One step a move
+        then keeps up with a drag that pulls or bends; a fast twist still folds where the full result
+        does not.
+        """
+        deformer = self._deformer
+        transforms = check_transforms(transforms, deformer.n_handles)
+        with deformer._lock:
+            if self._iterate is not None:
+                before = np.matmul(stacked_transforms(self.transforms).T, deformer._phi_t)
+                after = np.matmul(stacked_transforms(transforms).T, deformer._phi_t)
+                old_free, old_fixed = self._blended
+                self._blended = deformer._blended_rotations(transforms)
+                turns = [
+                    _quaternion_product(new, _conjugate(old))
+                    for new, old in zip(self._blended, (old_free, old_fixed), strict=True)
+                ]
+                deformer._handle_targets_into(transforms, self._work)
+                self._iterate.retarget(self._work[:, deformer._constrained_columns], *turns, shift=after - before)
+            else:
+                deformer._handle_targets_into(transforms, self._work)
+        self.transforms = transforms
+
+    def result(self, out=None):
+        """Return the ``(n, 3)`` positions after the steps so far (into ``out``, as ``Deformer.deform``)."""
+        deformer = self._deformer
+        check_out(out, deformer.n_vertices)
+        with deformer._lock:
+            if self._iterate is not None:
+                self._work[:, : len(deformer._free)] = self._iterate.free_positions
+            return deformer._gather(self._work, out)
+
+
+def _conjugate(quaternions):
+    """Return the conjugates (the inverse rotations) of ``(4, n)`` unit quaternions."""
+    return quaternions * np.array([1.0, -1.0, -1.0, -1.0])[:, None]
 
 
 def _checked_detail_size(detail_size):
