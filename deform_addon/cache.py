@@ -18,7 +18,9 @@ class Binding:
     (``core.layout.Layout``); topology: the ``mesh_data.Topology`` compared on every update;
     buffer: ``(n, 3)`` float32 where the result is written; shown: (stage, ``(H, 4, 4)`` transforms,
     rotations) last written, in the core's names, or None; stamp: the bind stamp it was built under;
-    unreported_warnings: what the bind found that no operator has told the artist yet.
+    unreported_warnings: what the bind found that no operator has told the artist yet; rigid_worker,
+    posted, final_posted: the live policy's ``core.rigid_worker.RigidWorker`` (made on first use),
+    the transforms it was last asked for, and whether that was for the full result (``live_policy``).
     """
 
     def __init__(self, deformer, layout, topology, signature, detail_setting, warnings, stamp):
@@ -32,6 +34,9 @@ class Binding:
         self.stamp = stamp
         self.buffer = np.empty((deformer.n_vertices, 3), dtype=np.float32)
         self.shown = None
+        self.rigid_worker = None
+        self.posted = None
+        self.final_posted = False
 
 
 #: session_uid of the object -> its Binding.

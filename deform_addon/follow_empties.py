@@ -1,8 +1,9 @@
 """Follow Empties: every bound mesh that follows its Empties is updated when they move and on every frame.
 
 The persistent handlers (``handlers``) call ``update_followers``. A viewport drag goes through the
-live policy (``live_policy``): the linear result while a handle moves, and a timer that writes the
-rigid one once they rest; a frame change, a render and background Blender write the final result.
+live policy (``live_policy``): Rigid warm steps while a handle moves, and a timer that writes the
+full Rigid result once they rest; a frame change, a render and background Blender write the final
+result on the spot.
 """
 
 import time
@@ -16,6 +17,9 @@ from .update import update
 
 #: The clock of the live policy here (tests give their own).
 clock = time.monotonic
+
+#: How often the settle timer looks again while a follower's full Rigid result is being computed.
+POLL_SECONDS = 0.05
 
 #: When the followers' handles last moved: one policy for every object that follows.
 _settling = Settling()
@@ -73,8 +77,11 @@ def settle():
     if wait > 0:
         return wait
     scene = bpy.context.scene
-    if scene is not None:
-        update_followers(scene, preview=True)
+    if scene is None:
+        return None
+    update_followers(scene, preview=True)
+    if any(_settling.pending(ob) for ob in scene.objects if ob.type == "MESH"):
+        return POLL_SECONDS  # the full Rigid result is still being computed beside the main thread
     return None
 
 

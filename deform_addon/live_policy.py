@@ -1,17 +1,29 @@
-"""The live policy that Live Edit and Follow Empties share: Linear while a handle moves, Rigid once it rests.
+"""The live policy that Live Edit and Follow Empties share: Rigid while a handle moves, and the exact
+Rigid result once it rests, computed beside Blender's main thread.
 
-With Rigid rotations a result takes as-rigid-as-possible steps after the linear solve, too slow to
-follow a dragged Empty at the viewport's pace; the linear result is one product. So a live path
-shows the linear result while the handles move, and the rigid one once no handle has moved for
-``SETTLE_SECONDS``. With Linear rotations there is nothing to wait for: every write is final.
+With Rigid rotations the full result takes as-rigid-as-possible steps after the linear solve, too
+slow to compute on every tick of a drag. So a live path posts the handles' transforms to the
+binding's ``RigidWorker`` (``core.rigid_worker``) and shows what it has finished: while a handle
+moves, one warm step from the last pose's state (a Rigid result that keeps up with the hand); once no
+handle has moved for ``SETTLE_SECONDS``, the full result, equal to Update's. Until the worker's first
+step of a drag is ready, the linear result shows. With Linear rotations, or a stage other than the
+result, every write is final and made on the spot.
 """
 
-from . import enums
-from .update import handles_moved, update
+import numpy as np
 
-#: With Rigid rotations, Live Edit and Follow Empties show the linear result while a handle moves,
-#: and the rigid one once no handle has moved for this long (seconds).
+from . import cache, enums
+from .binding import ensure_binding
+from .core.rigid_worker import RigidWorker
+from .poses import handle_transforms
+from .update import handles_moved, show_result, update
+
+#: With Rigid rotations, Live Edit and Follow Empties show the exact result once no handle has moved
+#: for this long (seconds); before, a drag's warm steps.
 SETTLE_SECONDS = 0.25
+
+#: What the mesh shows as its rotations while a drag's warm step is up (``Binding.shown``).
+PREVIEW = "rigid preview"
 
 
 class Settling:
@@ -27,10 +39,48 @@ class Settling:
     def write(self, ob, now, depsgraph=None):
         """Write what ob should show at time ``now``; return True if anything was written.
 
-        The linear result if a handle moved since the last write (Rigid rotations), nothing while the
-        handles have not rested ``SETTLE_SECONDS`` yet, else the object's own rotations. depsgraph:
-        where to read the matrices (``update``). Raises ``ValueError`` as ``update`` does.
+        depsgraph: where to read the matrices (``update``). Raises ``ValueError`` as ``update`` does.
         """
+        settings = ob.detail_deform
+        if enums.rotations(settings) != "rigid" or enums.stage(settings) != "result":
+            return self._write_on_the_spot(ob, now, depsgraph)
+        binding = ensure_binding(ob)
+        worker = _worker(binding)
+        transforms = handle_transforms(ob, depsgraph)
+        moved = handles_moved(ob, depsgraph) and not _posted_last(binding, transforms)
+        if moved:
+            self.moved_at = now
+            worker.post(transforms)
+            binding.posted = transforms
+        resting = self.seconds_to_rest(now) == 0
+        if resting and not binding.final_posted:
+            worker.post(transforms, final=True)
+            binding.final_posted = True
+        if moved:
+            binding.final_posted = False
+        result = worker.take()
+        if result is not None and (result.final or not resting):
+            show_result(ob, result.transforms, result.positions, "rigid" if result.final else PREVIEW)
+            return True
+        if moved and (binding.shown is None or binding.shown[2] not in (PREVIEW, "linear")):
+            return update(ob, depsgraph=depsgraph, rotations="linear")  # until the first warm step is up
+        return False
+
+    def pending(self, ob):
+        """Return True while ob still waits for its worker's full result (a timer should look again)."""
+        binding = cache.get(ob)
+        if binding is None or binding.rigid_worker is None:
+            return False
+        return binding.rigid_worker.busy() or (binding.shown is not None and binding.shown[2] == PREVIEW)
+
+    def seconds_to_rest(self, now):
+        """Return how much longer the handles must rest before the exact result is due (0: it is)."""
+        if self.moved_at is None:
+            return 0.0
+        return max(0.0, SETTLE_SECONDS - (now - self.moved_at))
+
+    def _write_on_the_spot(self, ob, now, depsgraph):
+        """Linear rotations, or another stage: the linear result while a handle moves, the final one at rest."""
         if enums.rotations(ob.detail_deform) != "rigid":
             return update(ob, only_if_changed=True, depsgraph=depsgraph)
         if handles_moved(ob, depsgraph):
@@ -40,8 +90,14 @@ class Settling:
             return False
         return update(ob, only_if_changed=True, depsgraph=depsgraph)
 
-    def seconds_to_rest(self, now):
-        """Return how much longer the handles must rest before the rigid result is due (0: it is)."""
-        if self.moved_at is None:
-            return 0.0
-        return max(0.0, SETTLE_SECONDS - (now - self.moved_at))
+
+def _worker(binding):
+    """Return the binding's ``RigidWorker``, made on first use (it lives as long as the binding)."""
+    if binding.rigid_worker is None:
+        binding.rigid_worker = RigidWorker(binding.deformer)
+    return binding.rigid_worker
+
+
+def _posted_last(binding, transforms):
+    """True if ``transforms`` are what this binding's worker was last asked for."""
+    return binding.posted is not None and np.array_equal(binding.posted, transforms)

@@ -34,14 +34,31 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
         return False
     binding = ensure_binding(ob)
     stage = enums.stage(settings)
-    positions = stage_positions(binding, stage, transforms, rotations)
+    _write(ob, binding, stage_positions(binding, stage, transforms, rotations), (stage, transforms, rotations))
+    settings.update_time = time.perf_counter() - started
+    return True
+
+
+def show_result(ob, transforms, result, rotations):
+    """Write a result the core computed elsewhere (the live paths' rigid worker) into ob's mesh.
+
+    transforms: the ``(H, 4, 4)`` it was computed for; result: ``(n, 3)`` the deformer's positions;
+    rotations: what the mesh then shows (``"rigid"``, or ``"rigid preview"`` for a drag's warm step).
+    Raises ``ValueError`` without touching the mesh when the result is not finite.
+    """
+    binding = ensure_binding(ob)
+    binding.buffer[...] = result
+    binding.layout.blend_into(binding.buffer, binding.deformer.rest, transforms)
+    _write(ob, binding, binding.layout.unweld(binding.buffer), ("result", transforms, rotations))
+
+
+def _write(ob, binding, positions, shown):
+    """Write ``(n, 3)`` positions into ob's mesh and note what it shows, if they are finite."""
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     mesh_data.write_positions(ob.data, positions)
     remember_space(ob, positions)
-    binding.shown = (stage, transforms, rotations)
-    settings.update_time = time.perf_counter() - started
-    return True
+    binding.shown = shown
 
 
 def handles_moved(ob, depsgraph=None):

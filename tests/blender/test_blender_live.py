@@ -21,14 +21,34 @@ def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
     session = glue.live_edit.LiveSession(ob)  # binds on start
     assert ob.detail_deform.is_bound
+    now = [100.0]
+    session.clock = lambda: now[0]
     assert session.tick() == "updated"  # the first tick shows the current pose
-    assert session.tick() == "idle"  # nothing moved
+    settle(session, now, glue)
+    assert session.tick() == "idle"  # nothing moved, nothing computing
     move(empty, 0.4)
     assert session.tick() == "updated"
     tip = vertices[:, 0] > 0.7
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.4, atol=1e-5)
     session.cancel()
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+def worker_of(ob, glue):
+    return glue.binding.ensure_binding(ob).rigid_worker
+
+
+def settle(session, now, glue):
+    """Let the handles rest, and tick until the full Rigid result computed beside the tick is shown."""
+    now[0] += glue.live_policy.SETTLE_SECONDS
+    ob = session.object()
+    for _ in range(200):
+        session.tick()
+        worker = worker_of(ob, glue)
+        if worker is None or not glue.live_policy.Settling().pending(ob):
+            return
+        worker.wait(timeout=5)
+    raise AssertionError("the full Rigid result never came")
 
 
 def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, glue):
@@ -54,31 +74,39 @@ def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, g
     assert not np.allclose(confirmed, preview, atol=1e-4)
 
 
-def test_rigid_live_edit_previews_linear_while_moving_and_settles_rigid(scene_with_handle, glue):
+def test_rigid_live_edit_drags_rigidly_and_settles_to_the_update_result(scene_with_handle, glue):
+    """While a handle moves, the ticks show warm Rigid steps computed beside them (the linear result
+    only until the first is ready); once it rests, exactly what Update writes."""
     ob, empty, vertices = scene_with_handle
     assert ob.detail_deform.rotations == "RIGID"  # the default
     session = glue.live_edit.LiveSession(ob)
     now = [100.0]
     session.clock = lambda: now[0]
     session.tick()
+    settle(session, now, glue)
     move(empty, 0.5)
     assert session.tick() == "updated"
-    preview = positions(ob)
     deformer = glue.binding.ensure_binding(ob).deformer
-    linear = deformer.deform(glue.poses.handle_transforms(ob), rotations="linear")
-    np.testing.assert_allclose(preview, linear, atol=1e-6)  # the preview is the linear result
+    transforms = glue.poses.handle_transforms(ob)
+    linear = deformer.deform(transforms, rotations="linear")
+    np.testing.assert_allclose(positions(ob), linear, atol=1e-6)  # the first tick of a drag: linear
+    assert worker_of(ob, glue).wait(timeout=30)
     now[0] += 0.1
-    assert session.tick() == "idle"  # not rested long enough
-    now[0] += glue.live_policy.SETTLE_SECONDS
-    assert session.tick() == "updated"
+    assert session.tick() == "updated"  # the warm step is up
+    preview = positions(ob)
+    assert not np.allclose(preview, linear, atol=1e-4)
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(preview[tip, 2], vertices[tip, 2] + 0.5, atol=1e-5)
+    assert session.tick() == "idle"  # not rested long enough, nothing new
+    settle(session, now, glue)
     settled = positions(ob)
     assert session.tick() == "idle"
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
-    assert not np.allclose(settled, preview, atol=1e-4)
+    assert not np.allclose(settled, linear, atol=1e-4)
 
 
-def test_follow_empties_previews_linear_while_a_handle_moves_and_settles_rigid(scene_with_handle, glue, monkeypatch):
+def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_with_handle, glue, monkeypatch):
     """The live policy Live Edit shares, as a drag in the viewport gets it (background Blender's own
     handlers write the final result at once, so the test calls what they call in a viewport)."""
     ob, empty, vertices = scene_with_handle
@@ -89,22 +117,29 @@ def test_follow_empties_previews_linear_while_a_handle_moves_and_settles_rigid(s
     monkeypatch.setattr(follow, "clock", lambda: now[0])
     empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.5)) @ empty.matrix_world  # dragged, not evaluated yet
     follow.update_followers(bpy.context.scene, preview=True)
-    preview = positions(ob)
+    linear = positions(ob)
     deformer = glue.binding.ensure_binding(ob).deformer
-    np.testing.assert_allclose(
-        preview, deformer.deform(glue.poses.handle_transforms(ob), rotations="linear"), atol=1e-6
-    )
+    np.testing.assert_allclose(linear, deformer.deform(glue.poses.handle_transforms(ob), rotations="linear"), atol=1e-6)
+    assert worker_of(ob, glue).wait(timeout=30)
     now[0] += 0.1
-    follow.update_followers(bpy.context.scene, preview=True)  # not rested long enough: nothing written
-    np.testing.assert_array_equal(positions(ob), preview)
+    follow.update_followers(bpy.context.scene, preview=True)  # the warm Rigid step is up
+    preview = positions(ob)
+    assert not np.allclose(preview, linear, atol=1e-4)
     try:
         assert follow.settle() == pytest.approx(glue.live_policy.SETTLE_SECONDS - 0.1)  # the timer waits on
         now[0] += glue.live_policy.SETTLE_SECONDS
-        assert follow.settle() is None
+        for _ in range(200):  # the timer looks again while the full result is computed
+            wait = follow.settle()
+            if wait is None:
+                break
+            assert wait == follow.POLL_SECONDS
+            worker_of(ob, glue).wait(timeout=5)
+        else:
+            raise AssertionError("the settle timer never finished")
     finally:
         follow.stop()
     settled = positions(ob)
-    assert not np.allclose(settled, preview, atol=1e-4)
+    assert not np.allclose(settled, preview, atol=1e-5)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
 
