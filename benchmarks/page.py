@@ -3,9 +3,10 @@
 Run: ``.venv/bin/python -m benchmarks.page [--bench out/bench] [--page docs/benchmarks.md]
 [--images docs/images]``; ``make bench`` runs it last.
 
-The page holds, in this order, the outputs of ``make bench``'s three steps as they wrote them (each
-with its own machine line and date): ``quality.md`` (``bench_quality``), ``real.md`` (``bench_real``)
-and ``table.md`` (``bench_vs_laplacian``: the speed tables). Their headings move down two levels
+The page holds, in this order, the outputs of ``make bench``'s four measuring steps as they wrote them (each
+with its own machine line and date): ``quality.md`` (``bench_quality``), ``real.md`` (``bench_real``),
+``live.md`` (``bench_live``: a drag through Live Edit) and ``table.md`` (``bench_vs_laplacian``: the
+speed tables). Their headings move down two levels
 under one section each; the pictures they show (the ones they link, and the sheets ``bench_quality``
 and ``bench_real`` write beside them) are copied into ``--images`` and linked from there. An output
 that is missing is named at the top of the page and in its section, with the command that writes it.
@@ -77,6 +78,17 @@ SECTIONS = (
         sheets_show="rest, Auto detail size with Linear, the defaults (Auto, Rigid), libigl's ARAP, "
         "Laplacian Deform (3 iterations)",
         tables=("the real-mesh table",),
+    ),
+    Section(
+        "live.md",
+        "Live Edit with Rigid rotations",
+        "benchmarks.bench_live",
+        "A scripted drag through Live Edit's ``LiveSession`` with the defaults: the Empties moved along each "
+        "scene's pose in 30 ticks, one every 33 ms, then left to rest. What the main thread spends per tick "
+        "(its own work and how late its next wake-up came while the worker solved), what the mesh shows "
+        "against the full Rigid result at the same pose, and how long the full result takes once the "
+        "handles rest, beside one Update: what the main thread spent on it before.",
+        tables=("the drag table",),
     ),
     Section(
         "table.md",

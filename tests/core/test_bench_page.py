@@ -20,6 +20,7 @@ Machine: a test machine; Python 3.11.7, bpy 5.0.1.
 | bumpy grid 40k | ours: defaults (Auto, Rigid) | 1.36 |
 """
 REAL = "# Real meshes pulled and turned (2026-12-17 04:51 UTC, 121 s)\n\nMachine: a test machine.\n\n| knight | 1.1 |\n"
+LIVE = "# Live Edit with Rigid rotations (2026-12-17 05:40 UTC, 60 s)\n\nMachine: a test machine.\n\n| knight | 1.3 |\n"
 SPEED = "# Detail Deform against Laplacian Deform\n\nDate: 2026-12-17.\n\n| 10k | 2 |\n\n![move time](move_time.png)\n"
 
 
@@ -44,7 +45,9 @@ def assemble(tmp_path, outputs):
 
 
 def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(tmp_path):
-    text, copied, missing, docs = assemble(tmp_path, {"quality.md": QUALITY, "real.md": REAL, "table.md": SPEED})
+    text, copied, missing, docs = assemble(
+        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "table.md": SPEED}
+    )
     assert text.splitlines()[0] == page.OPENING
     assert "do not edit this page by hand" in page.OPENING
     assert "Generated on 2026-12-17 06:00 UTC" in text and "Detail Deform 9.9.9 at commit abc1234." in text
@@ -54,7 +57,7 @@ def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(
     assert "### Quality at large motions (2026-12-17 04:53 UTC, 75 s)" in text
     assert "#### Speed of the quality modes" in text
     assert "| bar | 1.10 / 1.09 / 0.90, 0 |" in text and "| knight | 1.1 |" in text and "Date: 2026-12-17." in text
-    assert text.count("Machine: a test machine") == 2
+    assert text.count("Machine: a test machine") == 3 and "| knight | 1.3 |" in text
     # the linked plot and the sheets written beside the outputs are copied and linked from docs/images
     assert "![move time](images/move_time.png)" in text
     assert "![bumpy tube bent 90](images/large_motion_bumpy_tube_bent_90.png)" in text
@@ -66,7 +69,7 @@ def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(
 
 
 def test_a_missing_output_is_named_with_the_command_that_writes_it(tmp_path):
-    text, copied, missing, _docs = assemble(tmp_path, {"quality.md": QUALITY, "real.md": REAL})
+    text, copied, missing, _docs = assemble(tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE})
     assert missing == ["table.md"]
     assert "**Missing from this page:** the speed tables against Laplacian Deform" in text
     assert "`python -m benchmarks.bench_vs_laplacian --out out/bench`" in text
@@ -76,7 +79,7 @@ def test_a_missing_output_is_named_with_the_command_that_writes_it(tmp_path):
 
 def test_a_linked_picture_that_is_missing_is_said_not_linked(tmp_path):
     text, _copied, _missing, _docs = assemble(
-        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "table.md": SPEED + "\n![gone](gone.png)\n"}
+        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "table.md": SPEED + "\n![gone](gone.png)\n"}
     )
     assert "(picture `gone.png` missing)" in text and "images/gone.png" not in text
 

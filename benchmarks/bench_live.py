@@ -1,0 +1,166 @@
+"""Live Edit with Rigid rotations: a scripted drag through ``LiveSession``, what it shows and what it costs.
+
+Run: ``.venv/bin/python -m benchmarks.bench_live [--out out/bench] [--ticks 30]``.
+
+For each scene (real meshes of ``real_cases``, tubes bent and twisted, a bumpy grid of 160k vertices),
+in one bpy process with the defaults (Auto detail size, Rigid): bind through the operator, start a
+``LiveSession``, then drag the Empties along the scene's pose in ``--ticks`` ticks, one every 1/30 s
+(the worker computes between ticks, as it does between a modal's timer events), and let them rest
+until the full Rigid result is shown. Measured:
+
+- per tick, the main thread's time in ``tick()`` and how late its next wake-up came (the worker's
+  sparse solves hold the interpreter lock): the longest of their sums is the longest block;
+- every fifth tick, what the mesh shows against the full Rigid result at the pose it was computed for:
+  the ratio of their largest edge stretch and the folds beyond the full result's;
+- the time from rest to the full result, and, for comparison, one Update (``detail_deform_update``):
+  what the main thread spent before this policy, when the rigid result was computed on it.
+
+Outputs in ``--out``: ``live.md`` and ``live.json``.
+"""
+
+import argparse
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scripts import blender_session
+
+from . import measure, report
+from .cases import Case, quality_cases
+from .meshes import bumpy_grid, lift_transforms, strip_handles
+from .real_cases import real_cases
+
+TICK_SECONDS = 1 / 30
+
+
+def scenes():
+    """Return the drag's scenes: real meshes, two large motions of tubes and a 160k bumpy grid."""
+    real = {case.mesh: case for case in real_cases()}
+    tubes = {case.mesh: case for case in quality_cases()}
+    grid_vertices, grid_triangles = bumpy_grid(160_000)
+    grid = Case("bumpy grid 160k", grid_vertices, grid_triangles, strip_handles(grid_vertices, 2), lift_transforms(2))
+    names = ["knight (libigl tutorial 405)", "armadillo, hand pulled up", "armadillo, hand turned 90"]
+    return [real[name] for name in names] + [tubes["bumpy tube bent 150"], tubes["bumpy tube twisted 180"], grid]
+
+
+def drag(case, ticks):
+    """Drag one scene through a ``LiveSession``; return its row of figures."""
+    from deform_addon.core.quality import measure as measure_quality
+
+    bpy = measure.bpy
+    live_edit, live_policy = blender_session.glue("live_edit"), blender_session.glue("live_policy")
+    ensure_binding = blender_session.glue("binding").ensure_binding
+    ob, empties, binds = measure.rigged_object(case, f"live {case.n_vertices}")
+    for h in range(case.n_handles):
+        item = ob.detail_deform.handles.add()
+        item.vertex_group, item.empty = f"handle {h}", empties[h]
+    measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
+    session = live_edit.LiveSession(ob)
+    now = [0.0]
+    session.clock = lambda: now[0]
+    session.tick()
+    binding = ensure_binding(ob)
+    blocks, shown = [], []
+    for k in range(1, ticks + 1):
+        measure.pose_empties(empties, binds, case.transforms(k / ticks))
+        bpy.context.view_layer.update()
+        started = time.perf_counter()
+        session.tick()
+        ticked = time.perf_counter() - started
+        now[0] += TICK_SECONDS
+        slept = time.perf_counter()
+        time.sleep(TICK_SECONDS)
+        late = max(0.0, time.perf_counter() - slept - TICK_SECONDS)
+        blocks.append(ticked + late)
+        if k % 5 == 0 and binding.shown is not None:
+            shown.append((np.array(binding.shown[1]), measure.evaluated_positions(ob).astype(np.float64)))
+    now[0] += live_policy.SETTLE_SECONDS
+    rested = time.perf_counter()
+    while live_policy.Settling().pending(ob) or binding.shown[2] != "rigid":
+        started = time.perf_counter()
+        session.tick()
+        blocks.append(time.perf_counter() - started)
+        time.sleep(0.01)
+        if time.perf_counter() - rested > 120:
+            raise RuntimeError(f"{case.mesh}: the full Rigid result did not come within 120 s")
+    to_final = time.perf_counter() - rested
+    final = measure.evaluated_positions(ob).astype(np.float64)
+    started = time.perf_counter()
+    measure.run_operator(bpy.ops.object.detail_deform_update, ob)
+    update_s = time.perf_counter() - started
+    exact = bool(np.array_equal(final, measure.evaluated_positions(ob)))
+    ratios, extra_folds = [], []
+    for transforms, positions in shown:
+        full = binding.deformer.deform(transforms)
+        live_quality = measure_quality(case.vertices, positions, case.triangles)
+        full_quality = measure_quality(case.vertices, full, case.triangles)
+        ratios.append(live_quality.largest / full_quality.largest)
+        extra_folds.append(live_quality.folded - full_quality.folded)
+    measure.run_operator(bpy.ops.object.detail_deform_unbind, ob)
+    measure.remove_objects([ob, *empties])
+    return {
+        "case": case.mesh,
+        "vertices": case.n_vertices,
+        "tick_ms": 1e3 * float(np.median(blocks[:ticks])),
+        "longest_block_ms": 1e3 * float(max(blocks)),
+        "stretch_ratio": float(max(ratios)),
+        "extra_folds": int(max(extra_folds)),
+        "to_final_s": to_final,
+        "update_s": update_s,
+        "final_is_update": exact,
+    }
+
+
+def markdown(rows, ticks):
+    lines = [
+        f"A drag of {ticks} ticks, one every {1e3 * TICK_SECONDS:.0f} ms, then rest (the defaults: Auto, Rigid).",
+        "",
+        "| scene | vertices | main thread per tick, median ms | longest block ms | largest stretch ÷ full result's "
+        "(worst shown) | folds beyond the full result's (worst) | rest to full result s | one Update s "
+        "(the block before) | full result = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['case']} | {row['vertices']} | {row['tick_ms']:.1f} | {row['longest_block_ms']:.0f} "
+            f"| {row['stretch_ratio']:.2f} | {row['extra_folds']} | {row['to_final_s']:.2f} | {row['update_s']:.2f} "
+            f"| {'yes' if row['final_is_update'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser.add_argument("--ticks", type=int, default=30)
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    bpy = measure.load_blender()
+    measure.enable_extension()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    machine = report.machine_description()
+    started = time.perf_counter()
+    rows = []
+    for case in scenes():
+        row = drag(case, args.ticks)
+        rows.append(row)
+        print(row, flush=True)
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        f"# Live Edit with Rigid rotations ({stamp}, {time.perf_counter() - started:.0f} s)",
+        "",
+        f"Machine: {machine}.",
+        "",
+        markdown(rows, args.ticks),
+    ]
+    (args.out / "live.md").write_text("\n".join(lines) + "\n")
+    (args.out / "live.json").write_text(json.dumps({"machine": machine, "date": stamp, "live": rows}, indent=1))
+    print("\n".join(lines))
+    print(f"wrote {args.out / 'live.md'}")
+
+
+if __name__ == "__main__":
+    main()
