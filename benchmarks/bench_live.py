@@ -28,7 +28,7 @@ import numpy as np
 
 from scripts import blender_session
 
-from . import measure, report
+from . import measure
 from .cases import Case, quality_cases
 from .meshes import bumpy_grid, lift_transforms, strip_handles
 from .real_cases import real_cases
@@ -138,10 +138,7 @@ def main(argv=None):
     parser.add_argument("--ticks", type=int, default=30)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    bpy = measure.load_blender()
-    measure.enable_extension()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    machine = report.machine_description()
+    machine = measure.start_blender()
     started = time.perf_counter()
     rows = []
     for case in scenes():

@@ -26,7 +26,7 @@ import json
 import time
 from pathlib import Path
 
-from . import measure, pictures, report
+from . import measure, pictures
 from .cases import Case, quality_cases
 from .measure import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_name
 from .meshes import bumpy_grid, lift_transforms, strip_handles
@@ -143,10 +143,7 @@ def run_cases(cases, measure_one):
 
     measure_one: ``case -> {method: row}``. Returns ``(machine description, [(case, rows)])``.
     """
-    bpy = measure.load_blender()
-    measure.enable_extension()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    machine = report.machine_description()
+    machine = measure.start_blender()
     results = []
     for case in cases:
         rows = measure_one(case)

@@ -343,6 +343,16 @@ def laplacian_child(token, n_handles, iterations, moves):
     print("RESULT " + json.dumps(result.as_row()), flush=True)
 
 
+def start_blender():
+    """Import bpy, enable the extension, start from an empty scene; return the machine's description."""
+    from . import report
+
+    blender = load_blender()
+    enable_extension()
+    blender.ops.wm.read_homefile(use_empty=True)
+    return report.machine_description()
+
+
 def enable_extension():
     """Load the extension from this repository (a scratch repository folder holding a link to it), and
     load its compiled kernel, so that no timed move waits for numba (its compile time is not a move's)."""
