@@ -1,12 +1,13 @@
 """Bake: the result of every frame into a PC2 point cache, played by a Mesh Cache modifier.
 
-The file plays the deformation without the extension (a render farm, an exporter).
+The file plays the deformation without the extension (a render farm, an exporter). It holds the
+Basis of each frame; on a mesh with shape keys the modifier's Integrate mode carries the keys along.
 """
 
 import bpy
 import numpy as np
 
-from . import enums
+from . import enums, shape_keys
 from .binding import ensure_binding
 from .core.point_cache import PC2Writer
 from .poses import handle_transforms
@@ -73,5 +74,7 @@ def _add_cache_modifier(ob, filepath, frame_start):
     modifier.frame_scale = 1.0
     modifier.play_mode = "SCENE"
     modifier.time_mode = "FRAME"
-    modifier.deform_mode = "OVERWRITE"
+    # With shape keys, Integrate carries the mix of the keys at rest along each frame's Basis, as the
+    # live paths carry the keys (``shape_keys``): the same result, and animated key values still play.
+    modifier.deform_mode = "INTEGRATE" if shape_keys.other_keys(ob.data) else "OVERWRITE"
     ob.modifiers.move(list(ob.modifiers).index(modifier), 0)

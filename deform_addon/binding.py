@@ -67,8 +67,6 @@ def bind(ob, progress=None):
         mesh_data.store_rest(mesh, rest)
     take_new_bind_poses(ob)
     warnings = problems + deformer.warnings
-    if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
-        warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,

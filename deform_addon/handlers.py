@@ -7,7 +7,7 @@ it started in is gone.
 import bpy
 from bpy.app.handlers import persistent
 
-from . import cache, follow_empties
+from . import cache, follow_empties, shape_keys
 
 #: Increased on every file load, so a Live Edit session knows the file it started in is gone.
 _file_generation = [0]
@@ -36,6 +36,7 @@ def _on_frame_change(scene, depsgraph=None):
 def _on_load_pre(*_args):
     _file_generation[0] += 1
     cache.forget_all()
+    shape_keys.forget_all()
 
 
 @persistent

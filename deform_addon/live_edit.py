@@ -9,7 +9,7 @@ import time
 
 import bpy
 
-from . import cache, handlers, mesh_data
+from . import cache, handlers, mesh_data, shape_keys
 from .binding import bind, ensure_binding
 from .live_policy import SETTLE_SECONDS, Settling  # noqa: F401 (SETTLE_SECONDS: asked as live_edit's, as before)
 from .space import remember_space
@@ -70,7 +70,7 @@ class LiveSession:
         """Restore the shape from before the session (if the object is still there and unchanged)."""
         ob = self.object()
         if ob is not None and ob.mode != "EDIT" and len(ob.data.vertices) == len(self.before):
-            mesh_data.write_positions(ob.data, self.before)
+            shape_keys.write(ob, self.before)  # the other shape keys ride back with it
             cache.forget_shown(ob)
             if ob.detail_deform.is_bound:
                 remember_space(ob, self.before)

@@ -40,6 +40,25 @@ def write_positions(mesh, positions):
     mesh.update()
 
 
+def face_corners(mesh):
+    """Return ``(face starts (f,), corner vertices (c,))`` int32: each face's first corner, each corner's vertex."""
+    starts = np.empty(len(mesh.polygons), dtype=np.int32)
+    mesh.polygons.foreach_get("loop_start", starts)
+    return starts, _corner_vertices(mesh, np.empty(len(mesh.loops), dtype=np.int32))
+
+
+def read_key(key):
+    """Return the ``(n, 3)`` float32 positions a shape key stores."""
+    positions = np.empty(len(key.data) * 3, dtype=np.float32)
+    key.data.foreach_get("co", positions)
+    return positions.reshape(-1, 3)
+
+
+def write_key(key, positions):
+    """Store ``(n, 3)`` positions in a shape key (the mesh's ``update`` shows them)."""
+    key.data.foreach_set("co", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+
+
 def read_triangles(mesh):
     """Return the ``(m, 3)`` int64 vertex indices of the mesh's loop triangles."""
     mesh.calc_loop_triangles()
@@ -93,9 +112,9 @@ def topology_fingerprint(mesh):
     return Topology(mesh).fingerprint()
 
 
-def read_rest(mesh):
-    """Return the stored ``(n, 3)`` float32 rest shape, or None when the mesh holds none."""
-    attribute = mesh.attributes.get(REST_ATTRIBUTE)
+def read_rest(mesh, name=REST_ATTRIBUTE):
+    """Return the stored ``(n, 3)`` float32 rest shape (attribute ``name``), or None when the mesh holds none."""
+    attribute = mesh.attributes.get(name)
     if attribute is None or attribute.domain != "POINT" or attribute.data_type != "FLOAT_VECTOR":
         return None
     rest = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
@@ -103,16 +122,16 @@ def read_rest(mesh):
     return rest.reshape(-1, 3)
 
 
-def store_rest(mesh, positions):
-    """Store ``(n, 3)`` positions as the rest shape attribute (replacing any stored one)."""
-    drop_rest(mesh)
-    attribute = mesh.attributes.new(REST_ATTRIBUTE, "FLOAT_VECTOR", "POINT")
+def store_rest(mesh, positions, name=REST_ATTRIBUTE):
+    """Store ``(n, 3)`` positions as the rest shape attribute ``name`` (replacing any stored one)."""
+    drop_rest(mesh, name)
+    attribute = mesh.attributes.new(name, "FLOAT_VECTOR", "POINT")
     attribute.data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
 
 
-def drop_rest(mesh):
-    """Remove the rest shape attribute, if any."""
-    attribute = mesh.attributes.get(REST_ATTRIBUTE)
+def drop_rest(mesh, name=REST_ATTRIBUTE):
+    """Remove the rest shape attribute ``name``, if any."""
+    attribute = mesh.attributes.get(name)
     if attribute is not None:
         mesh.attributes.remove(attribute)
 

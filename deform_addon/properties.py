@@ -116,6 +116,9 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     probe_indices: IntVectorProperty(size=6, description="Six extreme rest vertices that show a change of space")
     written_probe: FloatVectorProperty(size=18, description="The probe vertices' positions at the last write")
     has_written: BoolProperty(default=False, description="written_matrix and written_probe are set")
+    keys_stored: BoolProperty(
+        default=False, description="The rests of the shape keys are stored; off: each key holds its own rest"
+    )
     bind_time: FloatProperty(name="Bind Time", unit="TIME_ABSOLUTE", precision=3)
     update_time: FloatProperty(name="Update Time", unit="TIME_ABSOLUTE", precision=4)
 

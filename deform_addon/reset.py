@@ -4,7 +4,7 @@ Reset writes the stored rest shape back exactly; Unbind does that and drops the 
 the shape the mesh shows as its new rest. The handles, their vertex groups and Empties always stay.
 """
 
-from . import cache, mesh_data
+from . import cache, mesh_data, shape_keys
 from .checks import check_mesh_object, check_rest_fits, other_bound_users
 from .space import follow_space_change, remember_space
 
@@ -28,7 +28,7 @@ def reset(ob):
     settings = ob.detail_deform
     was_following = settings.follow_empties
     settings.follow_empties = False  # else the next frame or Empty move deforms it again
-    mesh_data.write_positions(ob.data, rest)
+    shape_keys.write(ob, rest)
     if settings.is_bound:
         remember_space(ob, rest)
     cache.forget_shown(ob)
@@ -65,7 +65,9 @@ def _drop_binding(ob):
     cache.drop(ob)
     if not other_bound_users(ob):
         mesh_data.drop_rest(ob.data)
+        shape_keys.forget(ob.data)  # the keys keep what they show
     settings.is_bound = False
+    settings.keys_stored = False
     settings.follow_empties = False
     for item in settings.handles:
         item.bind_empty = None

@@ -8,7 +8,7 @@ stored rest and the handles' bind poses into the new space, so the world shape a
 
 import numpy as np
 
-from . import cache, mesh_data
+from . import cache, mesh_data, shape_keys
 from .poses import as_blender_matrix, invertible
 
 
@@ -51,6 +51,7 @@ def follow_space_change(ob):
         return False  # the object moved (or the mesh was edited): its space is the same
     rest = mesh_data.read_rest(ob.data).astype(np.float64)
     mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3])
+    shape_keys.transform_rests(ob.data, change)
     undo_change = np.linalg.inv(change)
     for item in settings.handles:
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)

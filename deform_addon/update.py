@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from . import cache, enums, mesh_data
+from . import cache, enums, shape_keys
 from .binding import ensure_binding
 from .messages import tell, tell_warnings
 from .poses import handle_transforms
@@ -37,7 +37,7 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     positions = stage_positions(binding, stage, transforms, rotations)
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
-    mesh_data.write_positions(ob.data, positions)
+    shape_keys.write(ob, positions)
     remember_space(ob, positions)
     binding.shown = (stage, transforms, rotations)
     settings.update_time = time.perf_counter() - started
