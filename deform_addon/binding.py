@@ -20,7 +20,7 @@ from .core import Deformer
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
 from .poses import handle_transforms, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
-from .space import follow_space_change, remember_space
+from .space import remember_space, watch
 
 
 def bind(ob, progress=None):
@@ -35,7 +35,7 @@ def bind(ob, progress=None):
     check_mesh_not_bound_elsewhere(ob)
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
-    follow_space_change(ob)
+    watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
     stored_rest = mesh_data.read_rest(mesh)
     if stored_rest is not None:
         check_rest_fits(ob)

@@ -1,13 +1,19 @@
 """The persistent handlers: Follow Empties on every change and frame, and the bindings' upkeep.
 
-Also the file generation the handlers keep for the rest of the add-on: Live Edit ends when the file
-it started in is gone.
+Every change and frame also watches each bound mesh object's transform (``space.watch``), with
+Follow Empties on or off, so an Apply or Set Origin after a move that wrote nothing is measured from
+the right matrix. Also the file generation the handlers keep for the rest of the add-on: Live Edit
+ends when the file it started in is gone.
 """
+
+import logging
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import cache, follow_empties, shape_keys
+from . import cache, follow_empties, shape_keys, space
+
+log = logging.getLogger(__name__)
 
 #: Increased on every file load, so a Live Edit session knows the file it started in is gone.
 _file_generation = [0]
@@ -18,10 +24,22 @@ def file_generation():
     return _file_generation[0]
 
 
+def watch_spaces(scene):
+    """Watch the transform of every bound mesh object of scene (``space.watch``); never raises."""
+    for ob in scene.objects:
+        if ob.type != "MESH" or not ob.detail_deform.is_bound:
+            continue
+        try:
+            space.watch(ob)
+        except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
+            log.warning("Detail Deform: %s: %s", ob.name, error)
+
+
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
     if depsgraph.id_type_updated("OBJECT"):
         cache.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
+        watch_spaces(scene)
     if any(update.is_updated_transform for update in depsgraph.updates):
         preview = not bpy.app.background  # an Empty dragged in the viewport: the live policy's preview
         follow_empties.update_followers(scene, depsgraph, preview=preview)
@@ -29,6 +47,7 @@ def _on_depsgraph_update(scene, depsgraph):
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
+    watch_spaces(scene)
     follow_empties.update_followers(scene, depsgraph)  # the render's depsgraph during an animation render
 
 

@@ -30,6 +30,13 @@ def read_positions(mesh):
     return positions.reshape(-1, 3)
 
 
+def read_positions_at(mesh, indices):
+    """Return the ``(k, 3)`` float64 positions that show at a few vertices (a Python loop over them)."""
+    key = shown_key(mesh)
+    points = key.data if key is not None else mesh.vertices
+    return np.array([points[int(i)].co for i in indices], dtype=np.float64).reshape(-1, 3)
+
+
 def write_positions(mesh, positions):
     """Write ``(n, 3)`` positions where they show (the basis key too, with shape keys); tag the update."""
     flat = np.ascontiguousarray(positions, dtype=np.float32).ravel()

@@ -6,7 +6,7 @@ the shape the mesh shows as its new rest. The handles, their vertex groups and E
 
 from . import cache, mesh_data, shape_keys
 from .checks import check_mesh_object, check_rest_fits, other_bound_users
-from .space import follow_space_change, remember_space
+from .space import remember_space, watch
 
 #: What Reset and Unbind say when they switch Follow Empties off.
 FOLLOW_OFF = "Follow Empties is off now, so the mesh stays at its rest shape."
@@ -23,7 +23,7 @@ def reset(ob):
     if rest is None:
         raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
     check_rest_fits(ob)
-    if follow_space_change(ob):
+    if watch(ob):
         rest = mesh_data.read_rest(ob.data)
     settings = ob.detail_deform
     was_following = settings.follow_empties

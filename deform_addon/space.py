@@ -2,14 +2,20 @@
 
 Those change the object's matrix W and move every vertex by ``D = W^-1 @ W_then`` (the world shape
 stays); a moved object changes W alone. Every write notes W and six probe vertices
-(``remember_space``); seeing the probes moved by exactly D since, ``follow_space_change`` carries the
-stored rest and the handles' bind poses into the new space, so the world shape at rest stays.
+(``remember_space``), and so does ``watch`` whenever the object's matrix changed between writes (the
+handlers call it on every change and frame), so W_then is never stale. Seeing the probes moved by
+exactly D since, ``follow_space_change`` carries the stored rest and the handles' bind poses into the
+new space, so the world shape at rest stays.
 """
+
+import logging
 
 import numpy as np
 
 from . import cache, mesh_data, shape_keys
 from .poses import as_blender_matrix, invertible
+
+log = logging.getLogger(__name__)
 
 
 def remember_space(ob, positions, choose_probes=False):
@@ -42,7 +48,7 @@ def follow_space_change(ob):
     if np.array_equal(world, then) or not invertible(world) or not invertible(then):
         return False
     probe_then = np.array(settings.written_probe, dtype=np.float64).reshape(-1, 3)
-    probe_now = mesh_data.read_positions(ob.data)[list(settings.probe_indices)].astype(np.float64)
+    probe_now = mesh_data.read_positions_at(ob.data, settings.probe_indices)
     change = np.linalg.inv(world) @ then
     expected = probe_then @ change[:3, :3].T + change[:3, 3]
     tolerance = 1e-5 * max(1.0, float(np.abs(expected).max()))
@@ -60,4 +66,24 @@ def follow_space_change(ob):
     cache.drop(ob)
     settings.written_matrix = ob.matrix_world
     settings.written_probe = probe_now.ravel().tolist()
+    log.info("Detail Deform: %s: the rest shape follows the object's applied transform", ob.name)
     return True
+
+
+def watch(ob):
+    """Note a change of ob's transform since it was last noted, also when nothing is written.
+
+    An applied transform (the probes moved by the change) carries the rest along
+    (``follow_space_change``); any other change notes the new matrix and where the probes are now, so
+    a later Apply, Set Origin or Update measures from there. Returns True if the rest was carried.
+    """
+    settings = ob.detail_deform
+    if not (settings.is_bound and settings.has_written) or ob.mode == "EDIT":
+        return False
+    if len(ob.data.vertices) != settings.vertex_count or settings.written_matrix == ob.matrix_world:
+        return False
+    if follow_space_change(ob):
+        return True
+    settings.written_matrix = ob.matrix_world
+    settings.written_probe = mesh_data.read_positions_at(ob.data, settings.probe_indices).ravel().tolist()
+    return False

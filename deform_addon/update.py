@@ -13,7 +13,7 @@ from . import cache, enums, shape_keys
 from .binding import ensure_binding
 from .messages import tell, tell_warnings
 from .poses import handle_transforms
-from .space import follow_space_change, remember_space
+from .space import remember_space, watch
 
 
 def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
@@ -28,7 +28,7 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     started = time.perf_counter()
     settings = ob.detail_deform
     rotations = rotations or enums.rotations(settings)
-    follow_space_change(ob)
+    watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
     transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms, rotations):
         return False
