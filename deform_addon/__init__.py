@@ -6,11 +6,13 @@ package's logger (``bl_ext.<repository>.detail_deform.deform_addon`` in Blender)
 from this file.
 
 The modules, one concept each: ``binding`` (bind and rebuild), ``cache`` (the bindings in memory),
-``checks``, ``poses`` (handle motion and bind poses), ``space`` (Apply Scale and Set Origin under a
-bound mesh), ``update`` (writing a stage), ``reset`` (Reset, Unbind, Apply), ``bake``,
-``live_policy`` (Linear while a handle moves, Rigid once it rests), ``follow_empties``, ``live_edit``,
-``handlers``, ``handles``, ``enums`` (the panel's choices in the core's names), ``messages``,
-``mesh_data``, ``properties``, ``operators``, ``ui``, ``addon`` (registration) and ``cli``.
+``checks``, ``targets`` (what moves a handle: an object or a bone), ``relations`` (Blender evaluates
+hidden targets too), ``poses`` (handle motion and bind poses), ``space`` (Apply Scale and Set Origin
+under a bound mesh, the transform watched between writes), ``shape_keys`` (the other keys ride
+along), ``update`` (writing a stage), ``reset`` (Reset, Unbind, Apply), ``bake``, ``live_policy``
+(Linear while a handle moves, Rigid once it rests), ``follow_empties``, ``live_edit``, ``handlers``,
+``handles``, ``enums`` (the panel's choices in the core's names), ``messages``, ``mesh_data``,
+``properties``, ``operators``, ``ui``, ``addon`` (registration) and ``cli``.
 """
 
 

@@ -13,14 +13,15 @@ import uuid
 import bpy
 import numpy as np
 
-from . import cache, enums, mesh_data
+from . import cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
 from .checks import check_can_deform, check_mesh_not_bound_elsewhere, check_rest_fits, handle_signature, handle_weights
 from .core import Deformer
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
-from .poses import handle_transforms, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
+from .poses import handle_transforms, inverted, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
 from .space import remember_space, watch
+from .targets import world_matrix
 
 
 def bind(ob, progress=None):
@@ -33,6 +34,7 @@ def bind(ob, progress=None):
     """
     check_can_deform(ob)
     check_mesh_not_bound_elsewhere(ob)
+    inverted(world_matrix(ob), ob.name)  # an object scaled to zero has no space to measure motion in
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
     watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
@@ -65,8 +67,8 @@ def bind(ob, progress=None):
 
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
-    take_new_bind_poses(ob)
-    warnings = problems + deformer.warnings
+    passed_over = take_new_bind_poses(ob, retake_unusable=True)
+    warnings = problems + passed_over + deformer.warnings
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,
@@ -85,6 +87,7 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
+    relations.sync(ob)  # hidden targets are evaluated too
     remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 

@@ -1,4 +1,4 @@
-"""Handles: creating one (a vertex group, an Empty at the region's centroid, a row) and importing them.
+"""Handles: creating one (a vertex group, an Empty at the region's centroid or a bone, a row) and importing them.
 
 Every path that creates handles goes through ``new_handle``: Add Handle from Selection, the import of
 the deformation survey's .sel/.def pair or the project's .json, and the sample-blend script.
@@ -30,6 +30,14 @@ def new_empty(ob, name, local_points):
     collections = ob.users_collection or (bpy.context.scene.collection,)
     collections[0].objects.link(empty)
     return empty
+
+
+def selected_bone(context, ob):
+    """Return ``(Armature, name of its active bone)`` of an Armature selected with ob, else ``(None, "")``."""
+    for other in context.selected_objects:
+        if other != ob and other.type == "ARMATURE" and other.data.bones.active is not None:
+            return other, other.data.bones.active.name
+    return None, ""
 
 
 def new_handle(ob, name, indices, with_empty=True, positions=None):

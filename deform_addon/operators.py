@@ -8,12 +8,13 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from . import cache, handles
+from . import cache, handles, relations
 from .bake import bake
 from .binding import bind
 from .messages import tell
 from .poses import pose_new_handle
 from .reset import apply, reset, unbind
+from .targets import describe
 from .update import update
 
 
@@ -34,14 +35,16 @@ class _ObjectOperator:
         reported too, and so is a sentence the step returns.
         """
         ob = context.active_object
+        tell(ob, "")  # the panel's line of the live paths is old news; the step says what holds now
         try:
             said = step(ob)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        tell(ob, "")  # reported here: the panel's line of the live paths is old news
         for warning in cache.take_warnings(ob):
             self.report({"WARNING"}, warning)
+        if ob.detail_deform.message:  # what stands (a target gone), also in the panel
+            self.report({"WARNING"}, ob.detail_deform.message)
         for sentence in (said, done_message):
             if isinstance(sentence, str):
                 self.report({"INFO"}, sentence)
@@ -164,10 +167,18 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
 
 
 class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
-    """Make the selected vertices a new handle: a vertex group and an Empty at their centroid"""
+    """Make the selected vertices a new handle: a vertex group and an Empty at their centroid, or the active
+    bone of an Armature selected with the mesh"""
 
     bl_idname = "object.detail_deform_add_handle"
     bl_label = "Add Handle from Selection"
+
+    use_bone: BoolProperty(
+        name="Follow the Active Bone",
+        default=True,
+        description="When an Armature is selected with the mesh, the new handle follows its active bone "
+        "instead of a new Empty",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -183,15 +194,18 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
             self.report({"ERROR"}, "Select the vertices of the new handle first.")
             return {"CANCELLED"}
         number = len(ob.detail_deform.handles) + 1
+        armature, bone = handles.selected_bone(context, ob) if self.use_bone else (None, "")
         bpy.ops.object.mode_set(mode="OBJECT")
         try:
             indices = np.flatnonzero(selected)
-            item = handles.new_handle(ob, f"Handle {number}", indices)
+            item = handles.new_handle(ob, f"Handle {number}", indices, with_empty=armature is None)
+            if armature is not None:
+                item.empty, item.bone = armature, bone
             pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")
-        self.report({"INFO"}, f"Added {item.vertex_group}: {len(indices)} vertices, moved by {item.empty.name}.")
+        self.report({"INFO"}, f"Added {item.vertex_group}: {len(indices)} vertices, moved by {describe(item)}.")
         return {"FINISHED"}
 
 
@@ -225,6 +239,7 @@ class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator)
         settings = context.active_object.detail_deform
         settings.handles.remove(settings.active_handle_index)
         settings.active_handle_index = min(settings.active_handle_index, len(settings.handles) - 1)
+        relations.sync(context.active_object)
         return {"FINISHED"}
 
 

@@ -13,10 +13,11 @@ from bpy.props import (
     StringProperty,
 )
 
+from . import relations
 from .core.smooth_rest import DEFAULT_DETAIL_EDGES
 from .enums import ROTATION_ITEMS, STAGE_ITEMS, to_panel
 from .follow_empties import follow_empties_switched
-from .poses import empty_assigned
+from .poses import target_assigned
 from .update import show_stage_after_change
 
 IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
@@ -31,8 +32,9 @@ def _edit_detail_size(settings, context):
     _redraw_stage(settings, context)
 
 
-def _assign_empty(item, context):
-    empty_assigned(item.id_data)
+def _assign_target(item, context):
+    target_assigned(item.id_data)
+    relations.sync(item.id_data)
 
 
 def _toggle_follow_empties(settings, context):
@@ -40,7 +42,7 @@ def _toggle_follow_empties(settings, context):
 
 
 class DetailDeformHandle(bpy.types.PropertyGroup):
-    """One handle: the vertices of a vertex group, moved by an Empty (no Empty: a fixed anchor)."""
+    """One handle: the vertices of a vertex group, moved by an object or a bone (neither: a fixed anchor)."""
 
     vertex_group: StringProperty(
         name="Vertex Group",
@@ -48,16 +50,27 @@ class DetailDeformHandle(bpy.types.PropertyGroup):
         "gives w of the Empty's motion and 1 - w of the free deformation",
     )
     empty: PointerProperty(
-        name="Empty",
+        name="Target",
         type=bpy.types.Object,
-        description="The object whose motion moves the handle; none keeps the handle fixed at rest",
-        update=_assign_empty,
+        description="The object whose motion moves the handle (an Empty, an Armature whose bone you pick, or "
+        "any other object); none keeps the handle fixed at rest",
+        update=_assign_target,
+    )
+    bone: StringProperty(
+        name="Bone",
+        description="When the target is an Armature: the bone whose pose moves the handle (empty: the Armature "
+        "object itself)",
+        update=_assign_target,
     )
     bind_matrix: FloatVectorProperty(
-        name="Bind Matrix", size=(4, 4), subtype="MATRIX", description="The Empty's world matrix at bind"
+        name="Bind Matrix", size=(4, 4), subtype="MATRIX", description="The target's world matrix at bind"
     )
     bind_empty: PointerProperty(
-        name="Bound Empty", type=bpy.types.Object, description="The Empty that bind_matrix belongs to"
+        name="Bound Target", type=bpy.types.Object, description="The object that bind_matrix belongs to"
+    )
+    bind_bone: StringProperty(name="Bound Bone", description="The bone that bind_matrix belongs to, if any")
+    bind_target: StringProperty(
+        name="Bound Target Name", description="How the target was named when bind_matrix was taken (for messages)"
     )
     bind_object_matrix: FloatVectorProperty(
         name="Object Bind Matrix",
@@ -118,6 +131,9 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     has_written: BoolProperty(default=False, description="written_matrix and written_probe are set")
     keys_stored: BoolProperty(
         default=False, description="The rests of the shape keys are stored; off: each key holds its own rest"
+    )
+    target_watch: FloatProperty(
+        description="Driven by the handles' targets, so Blender evaluates them even when hidden (never read)"
     )
     bind_time: FloatProperty(name="Bind Time", unit="TIME_ABSOLUTE", precision=3)
     update_time: FloatProperty(name="Update Time", unit="TIME_ABSOLUTE", precision=4)

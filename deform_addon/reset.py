@@ -4,8 +4,9 @@ Reset writes the stored rest shape back exactly; Unbind does that and drops the 
 the shape the mesh shows as its new rest. The handles, their vertex groups and Empties always stay.
 """
 
-from . import cache, mesh_data, shape_keys
+from . import cache, mesh_data, relations, shape_keys
 from .checks import check_mesh_object, check_rest_fits, other_bound_users
+from .poses import forget_bind_pose
 from .space import remember_space, watch
 
 #: What Reset and Unbind say when they switch Follow Empties off.
@@ -70,4 +71,5 @@ def _drop_binding(ob):
     settings.keys_stored = False
     settings.follow_empties = False
     for item in settings.handles:
-        item.bind_empty = None
+        forget_bind_pose(item)
+    relations.sync(ob)  # no driver on an unbound object

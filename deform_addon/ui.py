@@ -4,13 +4,16 @@ import bpy
 
 
 class DETAILDEFORM_UL_handles(bpy.types.UIList):
-    """One row per handle: its vertex group and the Empty that moves it."""
+    """One row per handle: its vertex group and what moves it (an object, or a bone of an Armature)."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         ob = data.id_data
         row = layout.row(align=True)
         row.prop_search(item, "vertex_group", ob, "vertex_groups", text="", icon="GROUP_VERTEX")
         row.prop(item, "empty", text="", icon="EMPTY_AXIS")
+        target = item.empty
+        if target is not None and target.type == "ARMATURE":
+            row.prop_search(item, "bone", target.data, "bones", text="", icon="BONE_DATA")
 
 
 def draw_detail_deform(layout, ob):

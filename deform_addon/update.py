@@ -12,8 +12,9 @@ import numpy as np
 from . import cache, enums, shape_keys
 from .binding import ensure_binding
 from .messages import tell, tell_warnings
-from .poses import handle_transforms
+from .poses import handle_transforms, mirrored
 from .space import remember_space, watch
+from .targets import gone
 
 
 def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
@@ -41,6 +42,7 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     remember_space(ob, positions)
     binding.shown = (stage, transforms, rotations)
     settings.update_time = time.perf_counter() - started
+    tell(ob, " ".join(note for note in (gone(ob), mirrored(ob, transforms, rotations)) if note))
     return True
 
 

@@ -9,6 +9,7 @@ One place for what each of them needs around the add-on:
   ``addon_utils.enable("bl_ext.<repo>.detail_deform")``), never by calling ``register()`` by hand;
   ``glue(name)``: a module of the add-on as Blender imported it (``...detail_deform.deform_addon.<name>``);
 - ``mesh_object``, ``activate``: a mesh object from numpy arrays, made the active, selected one;
+  ``armature_object``: an Armature of a chain of bones (handles can follow bones);
 - ``save_blend``: the open file saved compressed, without a backup;
 - ``positions``: the positions a mesh object shows (the add-on's ``mesh_data`` reads and writes them);
   ``evaluated_positions``: those of its evaluated mesh.
@@ -126,6 +127,29 @@ def mesh_object(name, vertices, faces, validate=False):
     ob = bpy.data.objects.new(name, mesh)
     bpy.context.scene.collection.objects.link(ob)
     activate(ob)
+    return ob
+
+
+def armature_object(name, bones):
+    """Return a new Armature object ``name`` linked to the scene, in Object Mode, at the world origin.
+
+    bones: ``[(bone name, head, tail, parent name or None)]``; a bone whose head is its parent's tail
+    is connected to it. The object is left active and selected.
+    """
+    import bpy
+
+    data = bpy.data.armatures.new(name)
+    ob = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(ob)
+    activate(ob)
+    bpy.ops.object.mode_set(mode="EDIT")
+    for bone_name, head, tail, parent in bones:
+        bone = data.edit_bones.new(bone_name)
+        bone.head, bone.tail = head, tail
+        if parent is not None:
+            bone.parent = data.edit_bones[parent]
+            bone.use_connect = tuple(bone.parent.tail) == tuple(bone.head)
+    bpy.ops.object.mode_set(mode="OBJECT")
     return ob
 
 

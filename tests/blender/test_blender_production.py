@@ -69,6 +69,22 @@ def render_scene(tmp_path):
     return scene
 
 
+def render_animation(ob):
+    """Render the scene's animation from its first frame; return ``{frame: (n, 3) positions ob showed}``."""
+    bpy.context.scene.frame_set(bpy.context.scene.frame_start)
+    seen = {}
+
+    def capture(scene, *_args):
+        seen[scene.frame_current] = positions(ob)
+
+    bpy.app.handlers.render_post.append(capture)
+    try:
+        assert bpy.ops.render.render(animation=True) == {"FINISHED"}
+    finally:
+        bpy.app.handlers.render_post.remove(capture)
+    return seen
+
+
 def image_pixels(path):
     image = bpy.data.images.load(str(path))
     pixels = np.array(image.pixels[:], dtype=np.float32)
@@ -82,17 +98,7 @@ def test_animation_render_shows_every_frame_and_matches_a_still_render(empty_sce
     keyframed_lift(empty, {1: 0.0, 3: 1.0})
     ob.detail_deform.follow_empties = True
     scene = render_scene(tmp_path)
-    scene.frame_set(1)
-    seen = {}
-
-    def capture(scene, *_args):
-        seen[scene.frame_current] = positions(ob)
-
-    bpy.app.handlers.render_post.append(capture)
-    try:
-        assert bpy.ops.render.render(animation=True) == {"FINISHED"}
-    finally:
-        bpy.app.handlers.render_post.remove(capture)
+    seen = render_animation(ob)
     tip = tip_of(vertices)
     for frame, lift in ((1, 0.0), (2, 0.5), (3, 1.0)):
         np.testing.assert_allclose(seen[frame][tip, 2], vertices[tip, 2] + lift, atol=1e-5)

@@ -1,0 +1,73 @@
+"""Making Blender evaluate every handle's target, hidden or not, as it does for a Hook modifier's.
+
+Blender evaluates only what a view layer shows and what something shown depends on: an Empty hidden
+with the monitor icon, in an excluded collection or in a collection disabled in viewports keeps its
+matrix of the frame it was hidden on, and so would every handle it moves. A bound mesh object
+therefore carries one driver on its ``detail_deform.target_watch`` whose variables read each target
+(an object, or an Armature's bone), so the depsgraph evaluates them (animation, parents, constraints)
+in the viewport, on every frame, in bakes and in renders. The driven value is never read.
+"""
+
+import logging
+
+from .targets import bone_of, target_object
+
+log = logging.getLogger(__name__)
+
+#: The property the driver drives, relative to the object.
+WATCH_PATH = "detail_deform.target_watch"
+
+
+def _driver(ob):
+    """Return ob's driver F-curve on ``WATCH_PATH``, or None."""
+    animation = ob.animation_data
+    if animation is None:
+        return None
+    return next((curve for curve in animation.drivers if curve.data_path == WATCH_PATH), None)
+
+
+def _wanted(ob):
+    """Return the ``[(object, bone name)]`` the handles of ob follow, each once, in order."""
+    wanted = []
+    for item in ob.detail_deform.handles:
+        target = target_object(item)
+        if target is not None and (target, bone_of(item)) not in wanted:
+            wanted.append((target, bone_of(item)))
+    return wanted
+
+
+def _read(curve):
+    """Return the ``[(object, bone name)]`` the driver's variables read."""
+    return [(variable.targets[0].id, variable.targets[0].bone_target) for variable in curve.driver.variables]
+
+
+def sync(ob):
+    """Make ob's driver read exactly the targets of its handles while it is bound (none: no driver).
+
+    Changes nothing when it already does, so calling it on every bind costs a comparison.
+    """
+    if not ob.is_editable:
+        return
+    wanted = _wanted(ob) if ob.detail_deform.is_bound else []
+    curve = _driver(ob)
+    if curve is not None and _read(curve) == wanted:
+        return
+    if not wanted:
+        if curve is not None:
+            ob.driver_remove(WATCH_PATH)
+        return
+    if curve is None:
+        curve = ob.driver_add(WATCH_PATH)
+    driver = curve.driver
+    driver.type = "SUM"
+    for variable in list(driver.variables):
+        driver.variables.remove(variable)
+    for number, (target, bone) in enumerate(wanted):
+        variable = driver.variables.new()
+        variable.name = f"target_{number}"
+        variable.type = "TRANSFORMS"
+        variable.targets[0].id = target
+        variable.targets[0].bone_target = bone
+        variable.targets[0].transform_type = "LOC_X"
+        variable.targets[0].transform_space = "WORLD_SPACE"
+    log.debug("Detail Deform: %s: Blender evaluates %d handle targets, hidden or not", ob.name, len(wanted))

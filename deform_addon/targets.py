@@ -1,0 +1,88 @@
+"""What moves a handle: an object (an Empty or any other) or a bone of an Armature, as for the Hook modifier.
+
+A handle row names its target in ``empty`` (the name it had when only Empties moved handles; any
+object is accepted) and, when that object is an Armature, the pose bone in ``bone`` (empty: the
+Armature object itself). The target's world matrix is the object's ``matrix_world``, or for a bone
+``armature.matrix_world @ pose_bone.matrix``, as the Hook modifier takes it. Matrices are ``(4, 4)``
+float64 numpy arrays. Importing this module does not need a scene; it reads what it is given.
+"""
+
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def target_object(item):
+    """Return the handle's target object if it still exists in some scene, else None (a fixed anchor)."""
+    try:
+        ob = item.empty
+        return ob if ob is not None and ob.users_scene else None
+    except ReferenceError:
+        return None
+
+
+def bone_of(item):
+    """Return the name of the pose bone the handle follows, or "" when it follows an object itself."""
+    ob = item.empty
+    return item.bone if ob is not None and ob.type == "ARMATURE" and item.bone else ""
+
+
+def world_matrix(thing, depsgraph=None):
+    """Return an object's ``(4, 4)`` world matrix, as evaluated in depsgraph when one is given.
+
+    During an animation render only the render's depsgraph holds the frame's matrices; the
+    original objects keep the ones of the frame the render started on.
+    """
+    if depsgraph is not None:
+        thing = thing.evaluated_get(depsgraph)
+    return np.array(thing.matrix_world, dtype=np.float64)
+
+
+def target_world(item, depsgraph=None):
+    """Return the ``(4, 4)`` world matrix of the handle's target, or None when it is gone.
+
+    depsgraph: read the evaluated object (and pose) from it, see ``world_matrix``.
+    """
+    ob = target_object(item)
+    if ob is None:
+        return None
+    bone = bone_of(item)
+    if not bone:
+        return world_matrix(ob, depsgraph)
+    evaluated = ob.evaluated_get(depsgraph) if depsgraph is not None else ob
+    pose_bone = evaluated.pose.bones.get(bone) if evaluated.pose is not None else None
+    if pose_bone is None:
+        return None
+    return np.array(evaluated.matrix_world, dtype=np.float64) @ np.array(pose_bone.matrix, dtype=np.float64)
+
+
+def describe(item):
+    """Return how the artist names the handle's target: "the Empty 'Grid tip'", "the bone 'Upper' of 'Rig'"."""
+    ob = item.empty
+    if ob is None:
+        return "no object"
+    bone = bone_of(item)
+    if bone:
+        return f"the bone '{bone}' of '{ob.name}'"
+    kind = "Empty" if ob.type == "EMPTY" else "object"
+    return f"the {kind} '{ob.name}'"
+
+
+def gone(ob):
+    """Return one sentence naming the handles whose target is gone since its bind pose was taken, or "".
+
+    Their vertices stay at rest (a fixed anchor) until another target is assigned.
+    """
+    lost = []
+    for number, item in enumerate(ob.detail_deform.handles, start=1):
+        if item.bind_target and target_world(item) is None:
+            lost.append(f"handle {number} ({item.bind_target})")
+    if not lost:
+        return ""
+    names = ", ".join(lost)
+    return (
+        f"The target of {names} is gone (deleted, renamed or in no scene): its vertices stay at rest "
+        "until you assign another object to the handle."
+    )
