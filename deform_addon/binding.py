@@ -42,7 +42,7 @@ def bind(ob, progress=None):
     if stored_rest is not None:
         check_rest_fits(ob)
     rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
-    triangles = mesh_data.read_triangles(mesh)
+    triangles = mesh_data.read_triangles(mesh, rest)  # the rest's, not the pose's: a reopened file binds the same
     if not len(triangles):
         raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
     weights, problems = handle_weights(ob)

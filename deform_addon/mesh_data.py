@@ -66,8 +66,32 @@ def write_key(key, positions):
     key.data.foreach_set("co", np.ascontiguousarray(positions, dtype=np.float32).ravel())
 
 
-def read_triangles(mesh):
-    """Return the ``(m, 3)`` int64 vertex indices of the mesh's loop triangles."""
+def read_triangles(mesh, positions=None):
+    """Return the ``(m, 3)`` int64 vertex indices of the loop triangles Blender makes of the mesh's faces.
+
+    positions: ``(n, 3)`` where to split them (Blender splits a quad along the diagonal that suits
+    its shape, so a posed mesh can split differently from its rest); the mesh's own when None. Other
+    positions are split on a scratch mesh of the same faces, removed afterwards.
+    """
+    if positions is None or np.array_equal(positions, read_positions(mesh)):
+        return _loop_triangles(mesh)
+    import bpy  # here, not at the top: the scripts read this module before Blender starts
+
+    starts, corners = face_corners(mesh)
+    scratch = bpy.data.meshes.new(f"{mesh.name} (Detail Deform triangles)")
+    try:
+        scratch.vertices.add(len(positions))
+        scratch.vertices.foreach_set("co", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+        scratch.loops.add(len(corners))
+        scratch.loops.foreach_set("vertex_index", corners)
+        scratch.polygons.add(len(starts))
+        scratch.polygons.foreach_set("loop_start", starts)
+        return _loop_triangles(scratch)
+    finally:
+        bpy.data.meshes.remove(scratch)
+
+
+def _loop_triangles(mesh):
     mesh.calc_loop_triangles()
     corners = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
     mesh.loop_triangles.foreach_get("vertices", corners)

@@ -17,6 +17,13 @@ from .reset import apply, reset, unbind
 from .targets import describe
 from .update import update
 
+#: A file path property that may start with // (relative to the .blend) says so; Blender 4.2 has no such option.
+RELATIVE_PATH = (
+    {"PATH_SUPPORTS_BLEND_RELATIVE"}
+    if "is_path_supports_blend_relative" in bpy.types.Property.bl_rna.properties
+    else set()
+)
+
 
 class _ObjectOperator:
     """Shared poll and error reporting: each operator acts on the active mesh object."""
@@ -126,7 +133,9 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
     bl_idname = "object.detail_deform_bake"
     bl_label = "Bake"
 
-    filepath: StringProperty(name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write")
+    filepath: StringProperty(
+        name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write", options=RELATIVE_PATH
+    )
     frame_start: IntProperty(name="Start Frame", default=1, description="The first frame to bake")
     frame_end: IntProperty(name="End Frame", default=250, description="The last frame to bake")
     add_modifier: BoolProperty(
@@ -249,8 +258,12 @@ class OBJECT_OT_detail_deform_import_handles(_ObjectOperator, bpy.types.Operator
     bl_idname = "object.detail_deform_import_handles"
     bl_label = "Import Handles"
 
-    filepath: StringProperty(name="Handles File", subtype="FILE_PATH", description=".sel labels or .json handles")
-    def_filepath: StringProperty(name="Pose File", subtype="FILE_PATH", description="Optional .def pose for a .sel")
+    filepath: StringProperty(
+        name="Handles File", subtype="FILE_PATH", description=".sel labels or .json handles", options=RELATIVE_PATH
+    )
+    def_filepath: StringProperty(
+        name="Pose File", subtype="FILE_PATH", description="Optional .def pose for a .sel", options=RELATIVE_PATH
+    )
     filter_glob: StringProperty(default="*.sel;*.json", options={"HIDDEN"})
 
     def invoke(self, context, event):

@@ -1,10 +1,11 @@
-"""Bind poses that cannot measure motion (issue 20, item 6): a target scaled to zero during Bind never traps
-the artist; a rebind takes new bind poses where the stored ones cannot be used."""
+"""Bind at its edges (issue 20, items 5 and 6): every vertex in a handle binds and deforms, and a target
+scaled to zero during Bind never traps the artist (a rebind takes new bind poses where the stored ones
+cannot be used)."""
 
 import bpy
 import numpy as np
 import pytest
-from blender_scene import positions, two_handle_grid
+from blender_scene import add_handle, grid, mesh_object, positions, two_handle_grid
 from mathutils import Matrix
 
 
@@ -82,3 +83,31 @@ def test_an_object_at_scale_zero_refuses_bind_and_stays_unbound(empty_scene, glu
     bpy.context.view_layer.update()
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+
+
+@pytest.mark.parametrize("rotations", ["RIGID", "LINEAR"])
+@pytest.mark.parametrize("layout", ["two_halves", "one_handle"])
+def test_every_vertex_in_a_handle_binds_and_follows_through_the_operators(empty_scene, rotations, layout):
+    """Two handle groups covering the whole mesh raised IndexError at Bind (and so did one)."""
+    vertices, quads = grid()
+    ob = mesh_object("Grid", vertices, quads)
+    ob.detail_deform.rotations = rotations
+    left = vertices[:, 0] < 0.0
+    regions = [np.flatnonzero(left), np.flatnonzero(~left)] if layout == "two_halves" else [np.arange(len(vertices))]
+    empties = [add_handle(ob, f"part {number}", region) for number, region in enumerate(regions)]
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    moved, region = empties[-1], regions[-1]
+    pivot = moved.matrix_world.translation.copy()
+    motion = Matrix.Translation((0.1, 0.0, 0.4)) @ Matrix.Translation(pivot) @ Matrix.Rotation(0.6, 4, "Y")
+    moved.matrix_world = motion @ Matrix.Translation(-pivot) @ moved.matrix_world
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    T = np.array(motion @ Matrix.Translation(-pivot))
+    expected = vertices[region] @ T[:3, :3].T + T[:3, 3]
+    np.testing.assert_allclose(positions(ob)[region], expected, atol=1e-5)  # every vertex rides its handle
+    if layout == "two_halves":
+        np.testing.assert_allclose(positions(ob)[regions[0]], vertices[regions[0]], atol=1e-6)
+    ob.detail_deform.follow_empties = True
+    move(moved, -0.4)
+    assert np.isfinite(positions(ob)).all() and ob.detail_deform.message == ""

@@ -1,0 +1,109 @@
+"""Files (issue 20, items 4 and 7): a reopened file gives the same result bit for bit, a handle file with an
+entry too large for Blender changes nothing, and the bake's path may be relative to the .blend."""
+
+import json
+import warnings
+
+import bpy
+import numpy as np
+import pytest
+from blender_scene import activate, add_handle, evaluated_positions, mesh_object, positions, two_handle_grid
+from mathutils import Matrix
+
+
+def quad_tube(radius=0.5, length=4.0, around=12, rings=25, caps=False):
+    """An open tube of quads along z (bumped, so quads are not flat), with n-gon caps if asked."""
+    angle = np.linspace(0.0, 2 * np.pi, around, endpoint=False)
+    z = np.linspace(0.0, length, rings)
+    a, zz = np.meshgrid(angle, z)
+    r = radius * (1.0 + 0.08 * np.sin(5 * a) * np.sin(7 * zz))
+    vertices = np.stack([r * np.cos(a), r * np.sin(a), zz], axis=-1).reshape(-1, 3)
+    index = np.arange(rings * around).reshape(rings, around)
+    quads = np.stack([index[:-1], np.roll(index[:-1], -1, 1), np.roll(index[1:], -1, 1), index[1:]], -1)
+    faces = [list(map(int, quad)) for quad in quads.reshape(-1, 4)]
+    if caps:
+        faces += [list(map(int, index[0][::-1])), list(map(int, index[-1]))]
+    return vertices, faces
+
+
+def bent_tube(rotations, caps=False):
+    vertices, faces = quad_tube(caps=caps)
+    ob = mesh_object("Tube", vertices, faces)
+    ob.detail_deform.rotations = rotations
+    add_handle(ob, "bottom", np.flatnonzero(vertices[:, 2] < 0.3), with_empty=False)
+    top = add_handle(ob, "top", np.flatnonzero(vertices[:, 2] > 3.7))
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    pivot = top.matrix_world.translation.copy()
+    turn = Matrix.Translation(pivot) @ Matrix.Rotation(np.radians(120.0), 4, "X") @ Matrix.Translation(-pivot)
+    top.matrix_world = Matrix.Translation((0.0, 1.5, -1.5)) @ turn @ top.matrix_world
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    return ob
+
+
+@pytest.mark.parametrize(
+    ("rotations", "caps", "keys"),
+    [("LINEAR", False, False), ("RIGID", False, False), ("RIGID", True, True), ("LINEAR", True, False)],
+)
+def test_a_reopened_file_gives_the_same_result_bit_for_bit(empty_scene, tmp_path, rotations, caps, keys):
+    ob = bent_tube(rotations, caps)
+    if keys:  # a shape key riding along rides the same after reopening
+        ob.shape_key_add(name="Basis")
+        ob.shape_key_add(name="Swell").value = 0.5
+        bpy.ops.object.detail_deform_update()
+    shown, evaluated = positions(ob), evaluated_positions(ob)
+    detail_size = ob.detail_deform.detail_size
+    path = str(tmp_path / "bent.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Tube"]
+    activate(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebuilt from the file, no new Bind
+    np.testing.assert_array_equal(positions(ob), shown)  # 0.23 off (Linear) and 0.012 (Rigid) before
+    np.testing.assert_array_equal(evaluated_positions(ob), evaluated)
+    assert ob.detail_deform.detail_size == detail_size  # Auto's size changed in its 7th digit before
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # a rebind of the posed mesh: the same too
+    np.testing.assert_array_equal(positions(ob), shown)
+
+
+@pytest.mark.parametrize("where", ["json_transform", "def_pose"])
+def test_a_handle_file_with_a_huge_entry_is_refused_and_changes_nothing(empty_scene, tmp_path, where):
+    ob, _empty, vertices = two_handle_grid()
+    ob.detail_deform.handles.clear()
+    groups, objects = len(ob.vertex_groups), len(bpy.data.objects)
+    huge = np.eye(4)
+    huge[0, 3] = 1e300
+    if where == "json_transform":
+        path = tmp_path / "huge.json"
+        labels = np.where(vertices[:, 0] > 0.7, 0, -1)
+        path.write_text(json.dumps({"handle_ids": labels.tolist(), "transforms": [huge.tolist()]}))
+        arguments = {"filepath": str(path)}
+    else:
+        sel = tmp_path / "grid.sel"
+        labels = np.where(vertices[:, 0] > 0.7, 2, np.where(vertices[:, 0] < -0.7, 0, 1))
+        sel.write_text("# labels\n" + "\n".join(map(str, labels)) + "\n")
+        pose = tmp_path / "huge.def"
+        pose.write_text("\n".join(" ".join(f"{value:g}" for value in row) for row in huge) + "\n")
+        arguments = {"filepath": str(sel), "def_filepath": str(pose)}
+    with pytest.raises(RuntimeError, match="1e\\+300, larger than Blender can use"):
+        bpy.ops.object.detail_deform_import_handles(**arguments)
+    assert len(ob.vertex_groups) == groups and len(bpy.data.objects) == objects
+    assert len(ob.detail_deform.handles) == 0
+
+
+def test_the_bake_path_may_be_relative_to_the_saved_file(empty_scene, tmp_path):
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    activate(bpy.data.objects["Grid"])
+    bpy.ops.object.detail_deform_bind()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # Blender warned that the path "does not support blend relative"
+        assert bpy.ops.object.detail_deform_bake(filepath="//grid.pc2", frame_start=1, frame_end=2) == {"FINISHED"}
+    assert (tmp_path / "grid.pc2").stat().st_size == 32 + 2 * len(ob.data.vertices) * 12
+    assert bpy.data.objects["Grid"].modifiers[0].filepath == "//grid.pc2"
+    for operator in ("detail_deform_bake", "detail_deform_import_handles"):
+        properties = getattr(bpy.ops.object, operator).get_rna_type().properties
+        for name in ("filepath", "def_filepath"):
+            if name in properties and "is_path_supports_blend_relative" in properties[name].bl_rna.properties:
+                assert properties[name].is_path_supports_blend_relative
