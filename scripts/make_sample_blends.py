@@ -24,6 +24,11 @@ The files are saved at frame 1, not bound: open one, press Bind, then scrub to f
   of the mesh's +X extreme (the thumb is shorter and stays free). The object is turned palm down
   (90 degrees about X). Pose: each finger tip rotates towards the palm about the knuckle line,
   35 degrees (index) to 65 (little finger).
+- ``tube_rig``: bones as handles. A bumpy tube 4 long along z (``benchmarks.cases.bumpy_tube``) and
+  an Armature ``tube_rig rig`` of two bones, ``Lower`` (z 0 to 2) and its child ``Upper`` (2 to 4).
+  The handle ``Lower`` (the ring within 0.3 of the bottom) follows the bone ``Lower``, the handle
+  ``Upper`` (the top ring) the bone ``Upper``, each with no Empty. Pose: the bones' rotations are
+  keyed, ``Lower`` 25 degrees and ``Upper`` 60 degrees about x at frame 48.
 
 The other scenarios' handles are made by the add-on's own ``handles.new_handle`` (as Add Handle from
 Selection makes them). The handle motion in the mesh's own space is ``ob.matrix_world^-1 @ E.matrix_world @ E_bind^-1 @
@@ -47,9 +52,14 @@ OUT = REPO / "sample_blends"
 
 REST_FRAME, POSE_FRAME = 1, 48
 #: Every scenario, in the order the demo shows them: the survey's four, named after their meshes.
-SCENARIOS = (*survey.BY_MESH, "woody-hi", "hand")
+SCENARIOS = (*survey.BY_MESH, "woody-hi", "hand", "tube_rig")
 #: From the object towards the camera, per scenario (world space); the rest use ``render.THREE_QUARTER``.
-VIEWS = {"woody-hi": (0.0, -1.0, 0.0), "hand": (0.6, -1.2, 1.1), "bumpy_plane": (0.4, -1.3, 1.0)}
+VIEWS = {
+    "woody-hi": (0.0, -1.0, 0.0),
+    "hand": (0.6, -1.2, 1.1),
+    "bumpy_plane": (0.4, -1.3, 1.0),
+    "tube_rig": (1.3, -0.4, 0.3),
+}
 
 
 # ------------------------------------------------------------------------------------------ Blender
@@ -253,6 +263,30 @@ def build_posed(scenario, vertices, triangles, handles):
     return ob
 
 
+#: The two bones of ``tube_rig``: (name, head, tail, parent), and how far each turns about x at the pose.
+RIG_BONES = (("Lower", (0.0, 0.0, 0.0), (0.0, 0.0, 2.0), None), ("Upper", (0.0, 0.0, 2.0), (0.0, 0.0, 4.0), "Lower"))
+RIG_DEGREES = {"Lower": 25.0, "Upper": 60.0}
+
+
+def build_rig(scenario):
+    """Build the open file for ``tube_rig``: a tube whose end rings follow the two bones of a keyed rig."""
+    from benchmarks.cases import bumpy_tube
+
+    vertices, triangles = bumpy_tube(radius=0.5, length=4.0, around=32, bump=0.08)
+    ob = new_mesh_object(scenario, vertices, triangles)
+    rig = blender_session.armature_object(f"{scenario} rig", RIG_BONES)
+    for bone, ring in (("Lower", vertices[:, 2] <= 0.3), ("Upper", vertices[:, 2] >= 3.7)):
+        item = blender_session.glue("handles").new_handle(ob, bone, np.flatnonzero(ring), with_empty=False)
+        item.empty, item.bone = rig, bone
+        blender_session.glue("poses").take_bind_pose(item, rig, ob.matrix_world)
+        pose_bone = rig.pose.bones[bone]
+        pose_bone.rotation_mode = "XYZ"
+        for frame, degrees in ((REST_FRAME, 0.0), (POSE_FRAME, RIG_DEGREES[bone])):
+            pose_bone.rotation_euler = (math.radians(degrees), 0.0, 0.0)
+            pose_bone.keyframe_insert("rotation_euler", frame=frame)
+    return ob
+
+
 def build(scenario):
     """Reset the file and build ``scenario`` in it; return the mesh object."""
     import bpy
@@ -268,6 +302,8 @@ def build(scenario):
     elif scenario == "hand":
         vertices, triangles = read_mesh(COURSE / "hand.off")
         ob = build_posed(scenario, vertices, triangles, hand_handles(vertices, triangles))
+    elif scenario == "tube_rig":
+        ob = build_rig(scenario)
     else:
         raise ValueError(f"Unknown scenario {scenario!r}; the scenarios are {', '.join(SCENARIOS)}.")
     from scripts import render
@@ -309,7 +345,7 @@ def make_all(out=OUT, only=None):
         handles = ob.detail_deform.handles
         print(
             f"{path}: {len(ob.data.vertices)} vertices, {len(handles)} handles "
-            f"({sum(item.empty is not None for item in handles)} with Empties), "
+            f"({sum(item.empty is not None for item in handles)} with targets), "
             f"{size / 1e6:.2f} MB, {time.perf_counter() - started:.1f} s"
         )
         paths.append(path)

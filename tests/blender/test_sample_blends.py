@@ -18,8 +18,8 @@ REPOSITORY = Path(__file__).resolve().parents[2]
 BLENDS = REPOSITORY / "sample_blends"
 REST_FRAME, POSE_FRAME = 1, 48
 
-#: scenario -> (vertex count, {vertex group of each handle: has an Empty}); the survey's scenarios are
-#: named after their mesh (``survey.BY_MESH``).
+#: scenario -> (vertex count, {vertex group of each handle: has a target}); the survey's scenarios are
+#: named after their mesh (``survey.BY_MESH``); the targets are Empties, or bones in ``tube_rig``.
 EXPECTED = {
     "bar": (6084, {"fixed": False, "handle": True}),
     "cactus": (5261, {"fixed": False, "handle": True}),
@@ -30,6 +30,7 @@ EXPECTED = {
         14347,
         {"wrist": False, "tip.index": True, "tip.middle": True, "tip.ring": True, "tip.little": True},
     ),
+    "tube_rig": (1344, {"Lower": True, "Upper": True}),
 }
 
 
@@ -80,12 +81,19 @@ def group_members(ob, name):
     )
 
 
+def target_world(item):
+    """The world matrix of the handle's target: its Empty's, or its bone's (``rig.matrix_world @ pose bone``)."""
+    target = np.array(item.empty.matrix_world, dtype=np.float64)
+    if item.empty.type == "ARMATURE":
+        target = target @ np.array(item.empty.pose.bones[item.bone].matrix, dtype=np.float64)
+    return target
+
+
 def motion(ob, item):
     """The handle's motion in the mesh's space: ``ob.matrix_world^-1 @ E @ E_bind^-1 @ ob.matrix_world``."""
     world = np.array(ob.matrix_world, dtype=np.float64)
-    empty = np.array(item.empty.matrix_world, dtype=np.float64)
     bind = np.array(item.bind_matrix, dtype=np.float64)
-    return np.linalg.inv(world) @ empty @ np.linalg.inv(bind) @ world
+    return np.linalg.inv(world) @ target_world(item) @ np.linalg.inv(bind) @ world
 
 
 def test_saved_by_the_oldest_supported_blender(sample):
@@ -112,8 +120,10 @@ def test_opens_ready_to_bind_with_its_handles(sample):
     for item in settings.handles:
         if item.empty is None:
             continue
-        assert item.empty.type == "EMPTY" and item.empty.name in bpy.context.scene.objects
-        assert item.bind_empty == item.empty, "the bind matrix belongs to the handle's Empty"
+        kind = "ARMATURE" if scenario == "tube_rig" else "EMPTY"
+        assert item.empty.type == kind and item.empty.name in bpy.context.scene.objects
+        assert item.bind_empty == item.empty, "the bind matrix belongs to the handle's target"
+        assert item.bind_bone == item.bone and (item.bone in item.empty.pose.bones if item.bone else True)
         animation = item.empty.animation_data
         assert animation is not None and animation.action is not None, f"{item.empty.name} is animated"
         at_rest = motion(ob, item)  # float32 matrices: the translation is exact to about 1e-7 of the size
