@@ -57,14 +57,24 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     finally:
         scene.frame_set(frame_before[0], subframe=frame_before[1])
     if add_modifier:
-        _add_cache_modifier(ob, filepath, frame_start)
+        integrate = bool(shape_keys.other_keys(ob.data))
+        if integrate and not shape_keys.integrate_in_blender(ob.data):
+            integrate = False
+            binding.unreported_warnings.append(
+                f"{ob.name} has faces of zero area, over which Blender's Mesh Cache modifier cannot carry shape "
+                "keys: the bake plays the Basis alone (the keys do not show while it plays)."
+            )
+        _add_cache_modifier(ob, filepath, frame_start, integrate)
         ob.detail_deform.follow_empties = False
         reset(ob)
     return path
 
 
-def _add_cache_modifier(ob, filepath, frame_start):
-    """Make the first modifier of ob a Mesh Cache modifier playing the PC2 file from frame_start."""
+def _add_cache_modifier(ob, filepath, frame_start, integrate):
+    """Make the first modifier of ob a Mesh Cache modifier playing the PC2 file from frame_start.
+
+    integrate: carry the shape keys along (Integrate mode) instead of replacing the positions.
+    """
     modifier = ob.modifiers.get(BAKE_MODIFIER)
     if modifier is None or modifier.type != "MESH_CACHE":
         modifier = ob.modifiers.new(BAKE_MODIFIER, "MESH_CACHE")
@@ -76,5 +86,5 @@ def _add_cache_modifier(ob, filepath, frame_start):
     modifier.time_mode = "FRAME"
     # With shape keys, Integrate carries the mix of the keys at rest along each frame's Basis, as the
     # live paths carry the keys (``shape_keys``): the same result, and animated key values still play.
-    modifier.deform_mode = "INTEGRATE" if shape_keys.other_keys(ob.data) else "OVERWRITE"
+    modifier.deform_mode = "INTEGRATE" if integrate else "OVERWRITE"
     ob.modifiers.move(list(ob.modifiers).index(modifier), 0)

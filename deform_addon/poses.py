@@ -52,9 +52,10 @@ def take_bind_pose(item, empty, object_world, empty_world=None):
 
 def forget_bind_pose(item):
     """Drop the handle's bind pose: it takes a new one from where its target is when next needed."""
-    item.bind_empty = None
-    item.bind_bone = ""
-    item.bind_target = ""
+    if item.bind_empty is not None or item.bind_bone or item.bind_target:  # no writes when none: handlers
+        item.bind_empty = None
+        item.bind_bone = ""
+        item.bind_target = ""
 
 
 def has_bind_pose(item, target):

@@ -73,9 +73,19 @@ def write(ob, positions):
         carried = key_rest if pose is None else pose.carry(key_rest).astype(np.float32)
         mesh_data.write_key(key, carried)
         written[key.name] = zlib.crc32(carried)
-    settings.keys_stored = True
+    if not settings.keys_stored:
+        settings.keys_stored = True
     _drop_rests_of_gone_keys(mesh, keys)
     mesh_data.write_positions(mesh, positions)
+
+
+def integrate_in_blender(mesh):
+    """Return True if Blender's Mesh Cache Integrate mode carries the keys as ``write`` does.
+
+    It does on every face with an area at rest; a face of zero area gives its vertices NaN there.
+    """
+    rest = mesh_data.read_rest(mesh)
+    return rest is not None and _carrier(mesh, rest).n_flat_corners == 0
 
 
 def transform_rests(mesh, change):

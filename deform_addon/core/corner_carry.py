@@ -44,6 +44,8 @@ class CornerCarry:
         determinant = d00 * d11 - d01 * d01
         usable = (double_area > 0) & (determinant > 1e-30 * np.maximum(d00 * d11, 1e-300))
         keep = np.flatnonzero(usable)
+        #: How many corners have no area at rest (Blender's Integrate mode gives their vertices NaN).
+        self.n_flat_corners = len(usable) - len(keep)
         self._corners = (previous[keep], corner_vertices[keep], following[keep])
         determinant, d00, d01, d11 = determinant[keep], d00[keep, None], d01[keep, None], d11[keep, None]
         e1, e2 = e1[keep], e2[keep]

@@ -184,3 +184,24 @@ def test_a_bake_plays_the_keys_at_their_animated_values(empty_scene, tmp_path):
         bpy.context.scene.frame_set(frame)
         np.testing.assert_allclose(evaluated_positions(ob), followed[frame], atol=2e-6)
     assert np.abs(followed[5] - followed[1]).max() > 0.5
+
+
+def test_a_bake_of_keys_over_a_face_of_zero_area_plays_finite_and_says_why(empty_scene, tmp_path, capfd):
+    from blender_scene import add_handle, grid, mesh_object
+
+    vertices, quads = grid(11)
+    n = len(vertices)
+    all_vertices = np.vstack([vertices, [vertices[0]]])  # a face of zero area on the corner
+    ob = mesh_object("Messy", all_vertices, [list(quad) for quad in quads] + [[0, n, 1]])
+    add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
+    empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.5))
+    ob.shape_key_add(name="Basis")
+    add_key(ob, "Tip bulge", np.vstack([bulge(vertices, 0.85), [0, 0, 0]]), 0.5)
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    path = tmp_path / "messy.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=1, frame_end=1) == {"FINISHED"}
+    assert ob.modifiers[0].deform_mode == "OVERWRITE"  # Integrate gives NaN around such a face
+    assert "faces of zero area" in capfd.readouterr().out
+    assert np.isfinite(evaluated_positions(ob)).all()

@@ -198,6 +198,18 @@ def test_a_two_bone_rig_poses_the_mesh_as_empties_at_its_bones_in_playback_and_a
         np.testing.assert_array_equal(samples[frame - 1], by_bone[frame].astype(np.float32))
 
 
+def test_an_animation_render_follows_the_bones(empty_scene, tmp_path):
+    ob, vertices, rig = rigged_tube("Boned")
+    pose_bones(rig, frames=(1, 3))
+    bpy.ops.object.detail_deform_bind()
+    shown = followed(ob, (1, 2, 3))
+    render_scene(tmp_path)
+    seen = render_animation(ob)
+    for frame in (1, 2, 3):
+        np.testing.assert_array_equal(seen[frame], shown[frame])
+    assert np.abs(seen[3] - seen[1]).max() > 0.5
+
+
 def test_a_bone_handle_follows_update_live_edit_and_a_hidden_rig(empty_scene, glue):
     ob, vertices, rig = rigged_tube("Boned")
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
@@ -275,3 +287,19 @@ def test_a_deleted_empty_sends_its_region_to_rest_and_says_so_in_the_panel(empty
     ob.detail_deform.handles[1].empty = other
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     assert ob.detail_deform.message == ""
+
+
+@pytest.mark.parametrize("rotations", ["LINEAR", "RIGID"])
+def test_a_mirrored_empty_is_named_in_the_panel_under_linear_rotations(empty_scene, rotations):
+    ob, empty, vertices = two_handle_grid()
+    ob.detail_deform.rotations = rotations
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    empty.scale.x = -1.0
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    said = ob.detail_deform.message
+    if rotations == "LINEAR":
+        assert said.startswith("The Empty 'Grid tip' mirrors its handle") and "Linear rotations fold" in said
+    else:
+        assert said == ""
+    assert np.isfinite(positions(ob)).all()
