@@ -10,13 +10,13 @@ log = logging.getLogger(__name__)
 def tell(ob, sentence):
     """Show a sentence in ob's panel; an empty sentence clears the line.
 
-    Logged as a warning too (the console shows it). Written only when it changes, so a handler does
-    not trigger itself again.
+    Written, and logged as a warning (the console shows it), only when it changes, so a handler does
+    not trigger itself again and a sentence that stands (a target gone) is not logged on every frame.
     """
     settings = ob.detail_deform
-    if sentence:
-        log.warning("Detail Deform: %s: %s", ob.name, sentence)
     if settings.message != sentence:
+        if sentence:
+            log.warning("Detail Deform: %s: %s", ob.name, sentence)
         settings.message = sentence
 
 

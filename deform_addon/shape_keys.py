@@ -54,6 +54,7 @@ def write(ob, positions):
     keys = other_keys(mesh)
     rest = mesh_data.read_rest(mesh) if keys else None
     if rest is None or len(rest) != len(positions):
+        _drop_rests_of_gone_keys(mesh, keys)
         mesh_data.write_positions(mesh, positions)
         return
     settings = ob.detail_deform
@@ -71,6 +72,8 @@ def write(ob, positions):
             key_rest = shown_pose.carry_back(current).astype(np.float32) if back else current
             mesh_data.store_rest(mesh, key_rest, rest_attribute(key.name))
         carried = key_rest if pose is None else pose.carry(key_rest).astype(np.float32)
+        if not np.isfinite(carried).all():  # never a NaN into a key: its offset, moved with its vertex
+            carried = (key_rest - rest + positions).astype(np.float32)
         mesh_data.write_key(key, carried)
         written[key.name] = zlib.crc32(carried)
     if not settings.keys_stored:

@@ -205,3 +205,36 @@ def test_a_bake_of_keys_over_a_face_of_zero_area_plays_finite_and_says_why(empty
     assert ob.modifiers[0].deform_mode == "OVERWRITE"  # Integrate gives NaN around such a face
     assert "faces of zero area" in capfd.readouterr().out
     assert np.isfinite(evaluated_positions(ob)).all()
+
+
+def test_live_edit_cancel_and_an_applied_scale_take_the_keys_along(empty_scene, glue):
+    """Cases of the same kind: Esc in Live Edit restores every key bit for bit; Apply Scale moves the keys' rests."""
+    ob, empty, vertices, tip_key, middle_key = keyed_grid((1.0, 1.0))
+    bpy.ops.object.detail_deform_bind()
+    rigid_motion(empty)
+    bpy.ops.object.detail_deform_update()
+    before = {key.name: key_positions(key) for key in (tip_key, middle_key)}
+    session = glue.live_edit.LiveSession(ob)
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    assert session.tick() == "updated"
+    assert not np.allclose(key_positions(tip_key), before["Tip bulge"], atol=1e-3)
+    session.cancel()
+    for key in (tip_key, middle_key):
+        np.testing.assert_array_equal(key_positions(key), before[key.name])
+
+    empty.location.z -= 0.3  # back where the mesh shows it
+    bpy.context.view_layer.update()
+    shown = evaluated_positions(ob)
+    ob.scale = (2.0, 2.0, 2.0)
+    bpy.context.view_layer.update()  # nothing written: the handlers watch the transform
+    bpy.ops.object.transform_apply(location=False, rotation=False, scale=True)
+    bpy.context.view_layer.update()
+    empty.scale = (2.0, 2.0, 2.0)  # the tip's Empty grows with it, so the pose is the same at twice the size
+    empty.location = empty.location * 2.0
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(evaluated_positions(ob), 2.0 * shown, atol=2e-4)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    rest = 2.0 * vertices.astype(np.float32).astype(np.float64)
+    np.testing.assert_allclose(key_positions(tip_key), rest + 2.0 * bulge(vertices, 0.85), atol=1e-5)
