@@ -24,13 +24,16 @@ from .space import remember_space, watch
 from .targets import world_matrix
 
 
-def bind(ob, progress=None):
-    """Bind ob: keep (or store) its rest shape S, factor the system, take the Empties' bind matrices.
+def bind(ob, progress=None, evaluate=True):
+    """Bind ob: keep (or store) its rest shape S, factor the system, take the targets' bind matrices.
 
     progress: optional callable taking the fraction done. Returns the new ``cache.Binding``; its
     ``unreported_warnings`` say what was odd (a handle with no vertex, parts kept at rest).
-    Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose Empty is
+    Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose target is
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
+    evaluate: when the driver that makes Blender evaluate hidden targets is new (``relations``), let
+    Blender evaluate them before their bind poses are taken (a hidden Empty's matrix is the one of the
+    frame it was hidden on until then); the handlers' rebinds pass False (no evaluation inside one).
     """
     check_can_deform(ob)
     check_mesh_not_bound_elsewhere(ob)
@@ -65,6 +68,8 @@ def bind(ob, progress=None):
     if settings.detail_size_auto:
         settings["detail_size"] = detail_size  # as stored, without the update that switches Auto off
 
+    if relations.sync(ob, keep=True) and evaluate:
+        bpy.context.view_layer.update()  # hidden targets where the frame puts them, before their bind poses
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
     passed_over = take_new_bind_poses(ob, retake_unusable=True)
@@ -87,7 +92,6 @@ def bind(ob, progress=None):
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - started
-    relations.sync(ob)  # hidden targets are evaluated too
     remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 
@@ -114,7 +118,7 @@ def ensure_binding(ob):
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
-        binding = bind(ob)
+        binding = bind(ob, evaluate=False)  # a handler may be asking: no depsgraph evaluation in it
     else:
         take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
     return binding

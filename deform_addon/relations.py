@@ -41,21 +41,23 @@ def _read(curve):
     return [(variable.targets[0].id, variable.targets[0].bone_target) for variable in curve.driver.variables]
 
 
-def sync(ob):
+def sync(ob, keep=None):
     """Make ob's driver read exactly the targets of its handles while it is bound (none: no driver).
 
-    Changes nothing when it already does, so calling it on every bind costs a comparison.
+    keep: keep (or make) the driver even if ob is not bound yet (Bind, before it marks ob bound).
+    Changes nothing when it already does, so calling it on every bind costs a comparison. Returns
+    True if it changed the driver (Blender then evaluates the targets from the next update on).
     """
     if not ob.is_editable:
-        return
-    wanted = _wanted(ob) if ob.detail_deform.is_bound else []
+        return False
+    wanted = _wanted(ob) if (ob.detail_deform.is_bound if keep is None else keep) else []
     curve = _driver(ob)
     if curve is not None and _read(curve) == wanted:
-        return
+        return False
     if not wanted:
         if curve is not None:
             ob.driver_remove(WATCH_PATH)
-        return
+        return curve is not None
     if curve is None:
         curve = ob.driver_add(WATCH_PATH)
     driver = curve.driver
@@ -71,3 +73,4 @@ def sync(ob):
         variable.targets[0].transform_type = "LOC_X"
         variable.targets[0].transform_space = "WORLD_SPACE"
     log.debug("Detail Deform: %s: Blender evaluates %d handle targets, hidden or not", ob.name, len(wanted))
+    return True

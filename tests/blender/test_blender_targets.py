@@ -94,6 +94,23 @@ def test_a_hidden_control_empty_drives_its_handle_in_playback_and_in_a_bake(empt
         np.testing.assert_array_equal(samples[frame - 1], visible[frame].astype(np.float32))
 
 
+@pytest.mark.parametrize("how", ["hide_viewport", "collection_disabled_in_viewports"])
+def test_bind_takes_a_hidden_empty_where_the_frame_puts_it(empty_scene, how):
+    """Hidden on the posed frame, then bound on the rest frame: its matrix was the posed one until then."""
+    ob, empty, vertices = two_handle_grid()
+    keyframed_lift(empty)
+    bpy.context.scene.frame_set(11)
+    hide(empty, how)
+    bpy.context.scene.frame_set(1)  # the hidden Empty is not evaluated: it still holds frame 11's matrix
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    shown = followed(ob, (11, 1))
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(shown[11][tip, 2], vertices[tip, 2] + 1.0, atol=1e-5)
+    np.testing.assert_allclose(shown[1], vertices, atol=1e-6)
+
+
 @pytest.mark.parametrize("how", ["hide_viewport", "excluded_collection"])
 def test_a_hidden_empty_under_a_moved_controller_drives_update_and_follow(empty_scene, how):
     """In the viewport: the hidden Empty moves with a visible controller it is parented to."""
