@@ -69,7 +69,7 @@ def bind(ob, progress=None, evaluate=True):
         settings["detail_size"] = detail_size  # as stored, without the update that switches Auto off
 
     if relations.sync(ob, keep=True) and evaluate:
-        bpy.context.view_layer.update()  # hidden targets where the frame puts them, before their bind poses
+        relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
     passed_over = take_new_bind_poses(ob, retake_unusable=True)

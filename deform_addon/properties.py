@@ -33,8 +33,10 @@ def _edit_detail_size(settings, context):
 
 
 def _assign_target(item, context):
-    target_assigned(item.id_data)
-    relations.sync(item.id_data)
+    ob = item.id_data
+    if relations.sync(ob):
+        relations.evaluate_targets(context)  # a hidden target where the frame puts it, before its bind pose
+    target_assigned(ob)
 
 
 def _toggle_follow_empties(settings, context):

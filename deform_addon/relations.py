@@ -18,6 +18,18 @@ log = logging.getLogger(__name__)
 WATCH_PATH = "detail_deform.target_watch"
 
 
+def evaluate_targets(context):
+    """Let Blender evaluate every target at the current frame now (a driver was just made or changed).
+
+    A hidden target holds the matrix of the frame it was hidden on until its animation is evaluated
+    again; going to the frame the scene is on does that (the view layer's update alone does not
+    always re-evaluate an object a new driver pulls in).
+    """
+    scene = getattr(context, "scene", None)
+    if scene is not None:
+        scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+
+
 def _driver(ob):
     """Return ob's driver F-curve on ``WATCH_PATH``, or None."""
     animation = ob.animation_data

@@ -109,6 +109,17 @@ def test_bind_takes_a_hidden_empty_where_the_frame_puts_it(empty_scene, how):
     tip = vertices[:, 0] > 0.7
     np.testing.assert_allclose(shown[11][tip, 2], vertices[tip, 2] + 1.0, atol=1e-5)
     np.testing.assert_allclose(shown[1], vertices, atol=1e-6)
+    ob.detail_deform.follow_empties = False
+    other = bpy.data.objects.new("Other", None)  # assigned while hidden on another frame: the same
+    bpy.context.scene.collection.objects.link(other)
+    keyframed_lift(other, lift=0.5)
+    bpy.context.scene.frame_set(11)
+    hide(other, how)
+    bpy.context.scene.frame_set(1)
+    ob.detail_deform.handles[0].empty = other
+    shown = followed(ob, (11,))
+    held = vertices[:, 0] < -0.7
+    np.testing.assert_allclose(shown[11][held, 2], vertices[held, 2] + 0.5, atol=1e-5)
 
 
 @pytest.mark.parametrize("how", ["hide_viewport", "excluded_collection"])
