@@ -66,12 +66,21 @@ def sync(ob, keep=None):
     curve = _driver(ob)
     if curve is not None and _read(curve) == wanted:
         return False
-    if not wanted:
-        if curve is not None:
-            ob.driver_remove(WATCH_PATH)
-        return curve is not None
-    if curve is None:
-        curve = ob.driver_add(WATCH_PATH)
+    try:
+        if not wanted:
+            if curve is not None:
+                ob.driver_remove(WATCH_PATH)
+            return curve is not None
+        _drive(curve or ob.driver_add(WATCH_PATH), wanted)
+    except (TypeError, RuntimeError) as error:  # an object that takes no driver (library data): visible ones work
+        log.warning("Detail Deform: %s: hidden handle targets may not follow their animation: %s", ob.name, error)
+        return False
+    log.debug("Detail Deform: %s: Blender evaluates %d handle targets, hidden or not", ob.name, len(wanted))
+    return True
+
+
+def _drive(curve, wanted):
+    """Make the driver F-curve read the ``[(object, bone name)]`` wanted, one variable each."""
     driver = curve.driver
     driver.type = "SUM"
     for variable in list(driver.variables):
@@ -84,5 +93,3 @@ def sync(ob, keep=None):
         variable.targets[0].bone_target = bone
         variable.targets[0].transform_type = "LOC_X"
         variable.targets[0].transform_space = "WORLD_SPACE"
-    log.debug("Detail Deform: %s: Blender evaluates %d handle targets, hidden or not", ob.name, len(wanted))
-    return True

@@ -21,7 +21,7 @@ def transform(ob, change):
         ob.scale = (1.0, 2.5, 0.5)
     elif change == "rotation":
         ob.rotation_euler = (0.4, -0.3, 1.1)
-    else:  # a move, then Set Origin to a cursor elsewhere
+    else:  # a move, then Set Origin to a cursor elsewhere (or Apply Location)
         ob.location = (0.7, -1.2, 0.4)
     bpy.context.view_layer.update()
 
@@ -33,7 +33,9 @@ def apply(ob, change):
         bpy.context.scene.cursor.location = (3.0, 1.0, -2.0)
         bpy.ops.object.origin_set(type="ORIGIN_CURSOR")
     else:
-        bpy.ops.object.transform_apply(location=False, rotation=change == "rotation", scale="scale" in change)
+        bpy.ops.object.transform_apply(
+            location=change == "location", rotation=change == "rotation", scale="scale" in change
+        )
     bpy.context.view_layer.update()
 
 
@@ -48,7 +50,7 @@ def posed_grid(name):
     return ob, empty, vertices
 
 
-CHANGES = ["scale", "uneven_scale", "rotation", "origin"]
+CHANGES = ["scale", "uneven_scale", "rotation", "origin", "location"]
 
 
 @pytest.mark.parametrize("change", CHANGES)
