@@ -14,7 +14,7 @@ from mathutils import Matrix
 
 from . import mesh_data
 from .core.motion import fit_rigid_motion
-from .targets import bone_of, describe, target_object, target_world, world_matrix
+from .targets import bone_of, describe, empty_in_scene, target_object, target_world, world_matrix  # noqa: F401
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +104,10 @@ def target_assigned(ob):
     """A handle of ob got another target or bone: on a bound object it starts from where it is now."""
     if ob.detail_deform.is_bound:
         take_new_bind_poses(ob)
+
+
+#: Its name from before bones could be targets (``empty_in_scene`` and ``world_matrix`` live in ``targets``).
+empty_assigned = target_assigned
 
 
 def handle_transforms(ob, depsgraph=None):

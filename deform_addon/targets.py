@@ -14,13 +14,17 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
-def target_object(item):
-    """Return the handle's target object if it still exists in some scene, else None (a fixed anchor)."""
+def empty_in_scene(ob):
+    """Return the object if it still exists in some scene, else None (as a target: a fixed anchor)."""
     try:
-        ob = item.empty
         return ob if ob is not None and ob.users_scene else None
     except ReferenceError:
         return None
+
+
+def target_object(item):
+    """Return the handle's target object if it still exists in some scene, else None (a fixed anchor)."""
+    return empty_in_scene(item.empty)
 
 
 def bone_of(item):
