@@ -278,7 +278,7 @@ def activate_keeping(ob, other):
     other.select_set(True)
 
 
-def test_a_renamed_bone_or_deleted_empty_says_so_in_the_panel(empty_scene, capfd):
+def test_a_renamed_bone_says_so_in_the_panel_until_assigned_again(empty_scene, capfd):
     ob, vertices, rig = rigged_tube("Boned")
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
     rig.data.bones["Upper"].name = "Renamed"
