@@ -13,34 +13,39 @@ import uuid
 import bpy
 import numpy as np
 
-from . import cache, enums, mesh_data
+from . import cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
 from .checks import check_can_deform, check_mesh_not_bound_elsewhere, check_rest_fits, handle_signature, handle_weights
 from .core import Deformer
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
-from .poses import handle_transforms, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
-from .space import follow_space_change, remember_space
+from .poses import handle_transforms, inverted, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
+from .space import remember_space, watch
+from .targets import world_matrix
 
 
-def bind(ob, progress=None):
-    """Bind ob: keep (or store) its rest shape S, factor the system, take the Empties' bind matrices.
+def bind(ob, progress=None, evaluate=True):
+    """Bind ob: keep (or store) its rest shape S, factor the system, take the targets' bind matrices.
 
     progress: optional callable taking the fraction done. Returns the new ``cache.Binding``; its
     ``unreported_warnings`` say what was odd (a handle with no vertex, parts kept at rest).
-    Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose Empty is
+    Rebinding a bound object keeps its rest shape and the bind matrix of every handle whose target is
     unchanged. Raises ``ValueError`` (with the object left as it was) when the mesh cannot be bound.
+    evaluate: when the driver that makes Blender evaluate hidden targets is new (``relations``), let
+    Blender evaluate them before their bind poses are taken (a hidden Empty's matrix is the one of the
+    frame it was hidden on until then); the handlers' rebinds pass False (no evaluation inside one).
     """
     check_can_deform(ob)
     check_mesh_not_bound_elsewhere(ob)
+    inverted(world_matrix(ob), ob.name)  # an object scaled to zero has no space to measure motion in
     started = time.perf_counter()
     mesh, settings = ob.data, ob.detail_deform
-    follow_space_change(ob)
+    watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
     stored_rest = mesh_data.read_rest(mesh)
     if stored_rest is not None:
         check_rest_fits(ob)
     rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
-    triangles = mesh_data.read_triangles(mesh)
+    triangles = mesh_data.read_triangles(mesh, rest)  # the rest's, not the pose's: a reopened file binds the same
     if not len(triangles):
         raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
     weights, problems = handle_weights(ob)
@@ -63,12 +68,12 @@ def bind(ob, progress=None):
     if settings.detail_size_auto:
         settings["detail_size"] = detail_size  # as stored, without the update that switches Auto off
 
+    if relations.sync(ob, keep=True) and evaluate:
+        relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
     if stored_rest is None:
         mesh_data.store_rest(mesh, rest)
-    take_new_bind_poses(ob)
-    warnings = problems + deformer.warnings
-    if mesh.shape_keys is not None and any(key.value for key in mesh.shape_keys.key_blocks[1:]):
-        warnings.append("Shape keys other than the Basis add their offsets on top of the result.")
+    passed_over = take_new_bind_poses(ob, retake_unusable=True)
+    warnings = problems + passed_over + deformer.warnings
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,
@@ -113,7 +118,7 @@ def ensure_binding(ob):
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
     if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
-        binding = bind(ob)
+        binding = bind(ob, evaluate=False)  # a handler may be asking: no depsgraph evaluation in it
     else:
         take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
     return binding

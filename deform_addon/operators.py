@@ -8,13 +8,21 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from . import cache, handles
+from . import cache, handles, relations
 from .bake import bake
 from .binding import bind
 from .messages import tell
 from .poses import pose_new_handle
 from .reset import apply, reset, unbind
+from .targets import describe
 from .update import update
+
+#: A file path property that may start with // (relative to the .blend) says so; Blender 4.2 has no such option.
+RELATIVE_PATH = (
+    {"PATH_SUPPORTS_BLEND_RELATIVE"}
+    if "is_path_supports_blend_relative" in bpy.types.Property.bl_rna.properties
+    else set()
+)
 
 
 class _ObjectOperator:
@@ -34,14 +42,16 @@ class _ObjectOperator:
         reported too, and so is a sentence the step returns.
         """
         ob = context.active_object
+        tell(ob, "")  # the panel's line of the live paths is old news; the step says what holds now
         try:
             said = step(ob)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        tell(ob, "")  # reported here: the panel's line of the live paths is old news
         for warning in cache.take_warnings(ob):
             self.report({"WARNING"}, warning)
+        if ob.detail_deform.message:  # what stands (a target gone), also in the panel
+            self.report({"WARNING"}, ob.detail_deform.message)
         for sentence in (said, done_message):
             if isinstance(sentence, str):
                 self.report({"INFO"}, sentence)
@@ -123,7 +133,9 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
     bl_idname = "object.detail_deform_bake"
     bl_label = "Bake"
 
-    filepath: StringProperty(name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write")
+    filepath: StringProperty(
+        name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write", options=RELATIVE_PATH
+    )
     frame_start: IntProperty(name="Start Frame", default=1, description="The first frame to bake")
     frame_end: IntProperty(name="End Frame", default=250, description="The last frame to bake")
     add_modifier: BoolProperty(
@@ -164,10 +176,18 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
 
 
 class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
-    """Make the selected vertices a new handle: a vertex group and an Empty at their centroid"""
+    """Make the selected vertices a new handle: a vertex group and an Empty at their centroid, or the active
+    bone of an Armature selected with the mesh"""
 
     bl_idname = "object.detail_deform_add_handle"
     bl_label = "Add Handle from Selection"
+
+    use_bone: BoolProperty(
+        name="Follow the Active Bone",
+        default=True,
+        description="When an Armature is selected with the mesh, the new handle follows its active bone "
+        "instead of a new Empty",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -183,15 +203,18 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
             self.report({"ERROR"}, "Select the vertices of the new handle first.")
             return {"CANCELLED"}
         number = len(ob.detail_deform.handles) + 1
+        armature, bone = handles.selected_bone(context, ob) if self.use_bone else (None, "")
         bpy.ops.object.mode_set(mode="OBJECT")
         try:
             indices = np.flatnonzero(selected)
-            item = handles.new_handle(ob, f"Handle {number}", indices)
+            item = handles.new_handle(ob, f"Handle {number}", indices, with_empty=armature is None)
+            if armature is not None:
+                item.empty, item.bone = armature, bone
             pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")
-        self.report({"INFO"}, f"Added {item.vertex_group}: {len(indices)} vertices, moved by {item.empty.name}.")
+        self.report({"INFO"}, f"Added {item.vertex_group}: {len(indices)} vertices, moved by {describe(item)}.")
         return {"FINISHED"}
 
 
@@ -225,6 +248,7 @@ class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator)
         settings = context.active_object.detail_deform
         settings.handles.remove(settings.active_handle_index)
         settings.active_handle_index = min(settings.active_handle_index, len(settings.handles) - 1)
+        relations.sync(context.active_object)
         return {"FINISHED"}
 
 
@@ -234,8 +258,12 @@ class OBJECT_OT_detail_deform_import_handles(_ObjectOperator, bpy.types.Operator
     bl_idname = "object.detail_deform_import_handles"
     bl_label = "Import Handles"
 
-    filepath: StringProperty(name="Handles File", subtype="FILE_PATH", description=".sel labels or .json handles")
-    def_filepath: StringProperty(name="Pose File", subtype="FILE_PATH", description="Optional .def pose for a .sel")
+    filepath: StringProperty(
+        name="Handles File", subtype="FILE_PATH", description=".sel labels or .json handles", options=RELATIVE_PATH
+    )
+    def_filepath: StringProperty(
+        name="Pose File", subtype="FILE_PATH", description="Optional .def pose for a .sel", options=RELATIVE_PATH
+    )
     filter_glob: StringProperty(default="*.sel;*.json", options={"HIDDEN"})
 
     def invoke(self, context, event):

@@ -4,9 +4,10 @@ Reset writes the stored rest shape back exactly; Unbind does that and drops the 
 the shape the mesh shows as its new rest. The handles, their vertex groups and Empties always stay.
 """
 
-from . import cache, mesh_data
+from . import cache, mesh_data, relations, shape_keys
 from .checks import check_mesh_object, check_rest_fits, other_bound_users
-from .space import follow_space_change, remember_space
+from .poses import forget_bind_pose
+from .space import remember_space, watch
 
 #: What Reset and Unbind say when they switch Follow Empties off.
 FOLLOW_OFF = "Follow Empties is off now, so the mesh stays at its rest shape."
@@ -23,12 +24,12 @@ def reset(ob):
     if rest is None:
         raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
     check_rest_fits(ob)
-    if follow_space_change(ob):
+    if watch(ob):
         rest = mesh_data.read_rest(ob.data)
     settings = ob.detail_deform
     was_following = settings.follow_empties
     settings.follow_empties = False  # else the next frame or Empty move deforms it again
-    mesh_data.write_positions(ob.data, rest)
+    shape_keys.write(ob, rest)
     if settings.is_bound:
         remember_space(ob, rest)
     cache.forget_shown(ob)
@@ -65,7 +66,10 @@ def _drop_binding(ob):
     cache.drop(ob)
     if not other_bound_users(ob):
         mesh_data.drop_rest(ob.data)
+        shape_keys.forget(ob.data)  # the keys keep what they show
     settings.is_bound = False
+    settings.keys_stored = False
     settings.follow_empties = False
     for item in settings.handles:
-        item.bind_empty = None
+        forget_bind_pose(item)
+    relations.sync(ob)  # no driver on an unbound object

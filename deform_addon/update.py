@@ -9,11 +9,12 @@ import time
 
 import numpy as np
 
-from . import cache, enums, mesh_data
+from . import cache, enums, shape_keys
 from .binding import ensure_binding
 from .messages import tell, tell_warnings
-from .poses import handle_transforms
-from .space import follow_space_change, remember_space
+from .poses import handle_transforms, mirrored
+from .space import remember_space, watch
+from .targets import gone
 
 
 def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
@@ -28,7 +29,7 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     started = time.perf_counter()
     settings = ob.detail_deform
     rotations = rotations or enums.rotations(settings)
-    follow_space_change(ob)
+    watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
     transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms, rotations):
         return False
@@ -56,9 +57,11 @@ def _write(ob, binding, positions, shown):
     """Write ``(n, 3)`` positions into ob's mesh and note what it shows, if they are finite."""
     if not np.isfinite(positions).all():
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
-    mesh_data.write_positions(ob.data, positions)
+    shape_keys.write(ob, positions)
     remember_space(ob, positions)
     binding.shown = shown
+    _stage, transforms, rotations = shown
+    tell(ob, " ".join(note for note in (gone(ob), mirrored(ob, transforms, rotations)) if note))
 
 
 def handles_moved(ob, depsgraph=None):
