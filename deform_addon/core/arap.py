@@ -222,42 +222,62 @@ class _SpokesAndRims:
         weights = np.asarray(weights, dtype=np.float64).T  # (3, m), by corner
         start, end = np.roll(corners, -1, axis=0), np.roll(corners, -2, axis=0)
         rest_edges = rest_t[:, end] - rest_t[:, start]  # [axis, k, t]: from corner k + 1 to k + 2
-        weighted = weights * rest_edges  # c_k e_k
-        # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
-        at_corner = np.roll(weighted, -1, axis=1) - np.roll(weighted, -2, axis=1)  # [axis, c, t]
-        # g_ti at corner r: its two edges, each times the weight of the corner opposite it.
-        s_a = rest_t[:, corners]  # [axis, r, t]
-        s_b, s_c = np.roll(s_a, -1, axis=1), np.roll(s_a, -2, axis=1)
-        w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
-        out_of_corner = w_ab * (s_a - s_b) + w_ac * (s_a - s_c)  # [axis, r, t]
-        rows = np.repeat(corners[:, None, :], 3, axis=1).ravel()  # owner r, member c, triangle t
-        cols = np.repeat(corners[None, :, :], 3, axis=0).ravel()
-        covariance = np.repeat(at_corner[:, None, :, :], 3, axis=1).reshape(3, -1)  # a: by member c
-        right = np.repeat(out_of_corner[:, :, None, :], 3, axis=2).reshape(3, -1) * (right_scale / 3.0)  # h: by owner
-        if extra_right is not None:  # terms on pairs of the same rings: the pattern stays the covariance's
-            extra_rows, extra_cols, extra_values = extra_right
-            rows, cols = np.concatenate([rows, extra_rows]), np.concatenate([cols, extra_cols])
-            covariance = np.hstack([covariance, np.zeros_like(extra_values)])
-            right = np.hstack([right, extra_values])
-        by_axis = [sp.csr_matrix((values, (rows, cols)), shape=(n, n)) for values in (*covariance, *right)]
-        for matrix in by_axis:
-            matrix.sort_indices()
-        self.ring = (by_axis[0].indptr.astype(np.int32), by_axis[0].indices.astype(np.int32))
-        self.covariance_terms = np.ascontiguousarray(np.stack([m.data for m in by_axis[:3]]))
-        self.right_terms = np.ascontiguousarray(np.stack([m.data for m in by_axis[3:]]))
-        self._by_axis = by_axis  # the numpy code's sparse matrices
+        # The pairs (owner r, member c) of every triangle, then the extra pairs: the closed rings.
+        rows = np.repeat(corners[:, None, :], 3, axis=1).ravel().astype(np.int32)
+        cols = np.repeat(corners[None, :, :], 3, axis=0).ravel().astype(np.int32)
+        extra_rows, extra_cols, extra_values = extra_right if extra_right is not None else ((), (), None)
+        rows, cols = (
+            np.concatenate([rows, np.asarray(extra_rows, np.int32)]),
+            np.concatenate([cols, np.asarray(extra_cols, np.int32)]),
+        )
+        ring = None
+        covariance_terms, right_terms = [], []
+        for axis in range(3):  # one axis at a time: the (9m,) values of all six at once would double the peak
+            weighted = weights * rest_edges[axis]  # c_k e_k[axis], (3, m)
+            # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
+            at_corner = np.roll(weighted, -1, axis=0) - np.roll(weighted, -2, axis=0)  # a: by member c
+            # g_ti at corner r: its two edges, each times the weight of the corner opposite it.
+            s_a = rest_t[axis][corners]
+            w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
+            out_of_corner = w_ab * (s_a - np.roll(s_a, -1, axis=0)) + w_ac * (s_a - np.roll(s_a, -2, axis=0))
+            covariance = np.repeat(at_corner[None, :, :], 3, axis=0).ravel()
+            right = np.repeat(out_of_corner[:, None, :], 3, axis=1).ravel() * (right_scale / 3.0)  # h: by owner
+            if extra_values is not None:  # terms on pairs of the same rings: the pattern stays the covariance's
+                covariance = np.concatenate([covariance, np.zeros(len(extra_values[axis]))])
+                right = np.concatenate([right, extra_values[axis]])
+            for values, terms in ((covariance, covariance_terms), (right, right_terms)):
+                matrix = sp.csr_matrix((values, (rows, cols)), shape=(n, n))
+                matrix.sort_indices()
+                if ring is None:
+                    ring = (matrix.indptr.astype(np.int32), matrix.indices.astype(np.int32))
+                terms.append(matrix.data)
+        self.ring = ring
+        self.covariance_terms = np.ascontiguousarray(np.stack(covariance_terms))
+        self.right_terms = np.ascontiguousarray(np.stack(right_terms))
+        self._n = n
+        self._matrices = None  # the numpy code's sparse matrices, built from the rings on first use
         lengths_sq = (rest_edges**2).sum(axis=0)  # (3, m)
         per_triangle = (np.abs(weights) * lengths_sq).sum(axis=0)
         #: sum of |c| |e|^2 over the edges of the triangles at each vertex, (n,)
-        self.edge_weight_around = np.bincount(corners.ravel(), weights=np.tile(per_triangle, 3), minlength=n)
+        self.edge_weight_around = np.bincount(corners.ravel(), weights=np.tile(per_triangle, 3), minlength=self._n)
+
+    def _numpy_matrices(self):
+        """Return the six ``(n, n)`` CSR matrices of the ``a`` and ``h`` by axis (the numpy code's)."""
+        if self._matrices is None:
+            start, neighbours = self.ring
+            self._matrices = [
+                sp.csr_matrix((terms, neighbours, start), shape=(self._n, self._n))
+                for terms in (*self.covariance_terms, *self.right_terms)
+            ]
+        return self._matrices
 
     def covariances_numpy(self, p):
         """Return the ``(3, 3, n)`` covariances ``C_i[a, b] = sum_j a_ij[a] p_j[b]`` for positions ``(3, n)``."""
-        return np.stack([np.stack([matrix @ p[b] for b in range(3)]) for matrix in self._by_axis[:3]])
+        return np.stack([np.stack([matrix @ p[b] for b in range(3)]) for matrix in self._numpy_matrices()[:3]])
 
     def right_side_numpy(self, rotations, n_free):
         """Return ``(n_f, 3)`` ``b_i = sum_j R_j h_ij`` for the first n_f vertices; rotations ``(3, 3, n)``."""
-        h = [matrix[:n_free] for matrix in self._by_axis[3:]]
+        h = [matrix[:n_free] for matrix in self._numpy_matrices()[3:]]
         return np.stack([sum(h[b] @ rotations[a, b] for b in range(3)) for a in range(3)], axis=1)
 
 

@@ -50,8 +50,13 @@ RIGID_ITERATIONS = 8
 RIGID_SMOOTHNESS = 0.1
 
 #: The solver of the rigid steps, which solve once a step: cholespy's solve is faster than cvxopt's
-#: (see the benchmarks), its factor slower.
+#: (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large again as the bind's.
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
+
+#: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
+#: their system, instead of a factor of their own: memory and bind time matter more there than
+#: the faster solves of cholespy.
+REFACTOR_ABOVE = 400_000
 
 
 class Deformer:
@@ -189,6 +194,10 @@ class Deformer:
             basis_started = time.perf_counter()
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
+            # A large rigid system refactors A_ff's factor in place (Smooth ARAP's system has its
+            # pattern), so that no second factor of that fill is ever alive beside it.
+            large = len(free) >= REFACTOR_ABOVE and factor.backend == "cvxopt"
+            self._reusable_factor = factor if self.rotations == "rigid" and large else None
             del factor
             if pull is not None:
                 identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
@@ -213,6 +222,7 @@ class Deformer:
         self._encode_details(phi_t)
         if self.rotations == "rigid" and len(free):
             self._rigid_system("rest")
+        self._reusable_factor = None
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
@@ -318,6 +328,18 @@ class Deformer:
         own_handle[self.handle_ids[self._constrained], np.arange(len(self._constrained))] = 1.0
         return blended_rotations(transforms, weights), blended_rotations(transforms, own_handle)
 
+    def _factor_rigid(self, matrix):
+        """Return the factor of the rigid steps' ``(n_f, n_f)`` system: the bind's factor refactored
+        where the bind kept it (``REFACTOR_ABOVE``) and the pattern is the same, else a new one."""
+        reusable, self._reusable_factor = getattr(self, "_reusable_factor", None), None
+        if reusable is not None:
+            try:
+                if reusable.refactor_values(lower_triangle(matrix)):
+                    return reusable
+            except ValueError:
+                pass  # factored anew below, with the fallback
+        return _factor_with_fallback(matrix, self.warnings, backend=SOLVE_HEAVY_BACKEND)
+
     def rigid_steps(self, transforms):
         """Return a ``RigidSteps``: the Rigid result for ``(H, 4, 4)`` transforms, a step at a time."""
         return RigidSteps(self, transforms)
@@ -340,9 +362,7 @@ class Deformer:
                 np.ascontiguousarray(shape_t[:, self._solvable], dtype=np.float64),
                 self._compact[self._free],
                 self._compact[self._constrained],
-                shared.factor
-                if shared is not None
-                else lambda matrix: _factor_with_fallback(matrix, self.warnings, backend=SOLVE_HEAVY_BACKEND),
+                shared.factor if shared is not None else self._factor_rigid,
                 mass=self._operators.mass,
                 smoothness=self.rigid_smoothness,
             )

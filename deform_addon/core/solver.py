@@ -101,6 +101,33 @@ class SparseCholesky:
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
+    def refactor_values(self, lower):
+        """Become the factor of another matrix with the same sparsity pattern; return True if done.
+
+        lower: its lower triangle as sorted CSC float64 (``lower_triangle``). cvxopt keeps its symbolic
+        analysis and redoes only the numeric factorisation, so a second system of the same pattern
+        needs no second factor beside the first. Returns False, changing nothing, where the backend
+        is not cvxopt or the pattern differs (factor it anew then). Raises ``ValueError`` if the
+        matrix is not positive definite; the factor is unusable then.
+        """
+        if self.backend != "cvxopt" or self._lower is not None or lower.shape[0] != self.size:
+            return False
+        starts, rows, _values = self._triplets.CCS
+        if lower.nnz != len(rows) or not (
+            np.array_equal(np.asarray(starts).ravel(), lower.indptr)
+            and np.array_equal(np.asarray(rows).ravel(), lower.indices)
+        ):
+            return False
+        try:
+            self._triplets.V = _cvxopt_matrix(np.ascontiguousarray(lower.data, dtype=np.float64))
+            _cvxopt_cholmod.numeric(self._triplets, self._factor)
+        except (ArithmeticError, ValueError):
+            raise ValueError(NOT_POSITIVE_DEFINITE) from None
+        diagonal_at = _diagonal_positions(lower)
+        self._diagonal_at = diagonal_at
+        self._own_diagonal = None if diagonal_at is None else lower.data[diagonal_at].copy()
+        return True
+
     def solve(self, right_sides):
         """Return ``X`` with ``matrix @ X = right_sides``, an ``(n,)`` or ``(n, k)`` float64 array.
 

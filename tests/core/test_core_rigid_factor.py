@@ -1,0 +1,43 @@
+"""The rigid steps of a large mesh refactor the bind's factor instead of keeping a second one."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from benchmarks.cases import tube_scene
+from deform_addon.core import Deformer
+from deform_addon.core import deformer as deformer_module
+from deform_addon.core.solver import SparseCholesky, lower_triangle
+
+
+def path_laplacian(n, shift):
+    """A positive definite tridiagonal ``(n, n)`` matrix."""
+    return sp.diags([-np.ones(n - 1), (2.0 + shift) * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]).tocsc()
+
+
+def test_a_factor_refactored_for_a_matrix_of_its_pattern_solves_that_matrix():
+    factor = SparseCholesky(path_laplacian(50, 0.1), "cvxopt")
+    other = path_laplacian(50, 3.0)
+    assert factor.refactor_values(lower_triangle(other))
+    right = np.arange(50.0)
+    np.testing.assert_allclose(other @ factor.solve(right), right, atol=1e-10)
+
+
+def test_a_matrix_of_another_pattern_is_refused_and_the_factor_stays():
+    factor = SparseCholesky(path_laplacian(50, 0.1), "cvxopt")
+    wider = (path_laplacian(50, 3.0) + sp.diags([np.full(48, -0.1), np.full(48, -0.1)], [-2, 2])).tocsc()
+    assert not factor.refactor_values(lower_triangle(wider))
+    assert not SparseCholesky(path_laplacian(50, 0.1), "cholespy").refactor_values(lower_triangle(wider))
+    right = np.arange(50.0)
+    np.testing.assert_allclose(path_laplacian(50, 0.1) @ factor.solve(right), right, atol=1e-10)
+
+
+@pytest.mark.parametrize("threshold", [0, 10**9])
+def test_a_large_mesh_refactors_the_binds_factor_and_moves_the_same(monkeypatch, threshold):
+    case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=24)
+    reference = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    monkeypatch.setattr(deformer_module, "REFACTOR_ABOVE", threshold)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    backend = deformer._rigid_system("rest").factor.backend
+    assert backend == ("cvxopt" if threshold == 0 else deformer_module.SOLVE_HEAVY_BACKEND)
+    np.testing.assert_allclose(deformer.deform(case.pose), reference.deform(case.pose), rtol=0, atol=1e-9)
