@@ -182,7 +182,7 @@ class Deformer:
             coupling = restrict(self._energy, free_c, constrained_c)
             pull = detail_pull(self._operators.mass[free_c], self.detail_size) if self.detail_size > 0 else None
             # With a detail size, A_ff + diag(pull) is factored first and A_ff after it, so that the
-            # second factorisation's work space is not needed beside the basis (270 MB at 1M vertices).
+            # second factorisation's work space is not needed beside the basis (the bind's peak memory).
             factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
             self.timings["factor"] = time.perf_counter() - factor_started
             if pull is not None:
@@ -408,7 +408,7 @@ class Deformer:
                 self._refine_rigidly(result_work, "rest", T)
                 return self._gather(result_work, out)
             rows = out if _decodes_into(out) else np.empty((len(self._rest), 3))
-            self._details.decode_into(rows, smooth_work)  # straight into the rows (1M vertices: 9.6 ms less)
+            self._details.decode_into(rows, smooth_work)  # straight into the rows: no gather afterwards
             rows[self._handle_vertices] = smooth_work[:, self._handle_columns].T
             if len(self._kept_at_rest):
                 rows[self._kept_at_rest] = self._rest[self._kept_at_rest]

@@ -4,7 +4,7 @@ local fit of the rigid steps.
 numpy's decode (``details.DetailBlock``) makes about fifty passes over arrays of the block: gathers of
 the face corners, cross products, the normal sums, the tangent frames, the decode. ``_decode_block``
 does the same operations in the same order, so its result is the same to the last bit, in one pass
-over the faces and one over the vertices: 3 to 4 times faster at 160k vertices. The rigid steps'
+over the faces and one over the vertices, instead of a pass an operation. The rigid steps'
 local fit (``arap.RigidRefinement``: the vertex normals, a covariance over the closed one-ring,
 Horn's matrix and a few power iterations per vertex, then the right side of the global solve) is
 three loops over the vertices, ``_normals_block``, ``_fit_rotations_range`` and
@@ -45,9 +45,9 @@ def _kernels():
     """Return the compiled kernels by name (``{}`` where numba cannot be used), building them once.
 
     The first call imports numba and loads (or compiles) them, for each output a move writes
-    (Blender's float32 and float64): 0.3 s, or about 2 s where they are compiled; compiling holds the
-    interpreter lock most of that time. Where it fails, the numpy code runs (with one warning, unless
-    numba is simply not installed).
+    (Blender's float32 and float64): a load from the disk cache, or a compile the first time on a
+    machine, which holds the interpreter lock most of that time. Where it fails, the numpy code runs
+    (with one warning, unless numba is simply not installed).
     """
     with _building:
         if not _compiled:
