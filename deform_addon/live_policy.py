@@ -46,8 +46,9 @@ class Settling:
             return self._write_on_the_spot(ob, now, depsgraph)
         binding = ensure_binding(ob)
         worker = _worker(binding)
-        transforms = handle_transforms(ob, depsgraph)
-        moved = handles_moved(ob, depsgraph) and not _posted_last(binding, transforms)
+        transforms = handle_transforms(ob, depsgraph)  # read once a tick: the worker gets these too
+        shown = binding.shown is not None and np.array_equal(binding.shown[1], transforms)
+        moved = not shown and not _posted_last(binding, transforms)
         if moved:
             self.moved_at = now
             worker.post(transforms)

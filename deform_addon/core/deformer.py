@@ -499,8 +499,8 @@ class RigidSteps:
         transforms = check_transforms(transforms, deformer.n_handles)
         with deformer._lock:
             if self._iterate is not None:
-                before = np.matmul(stacked_transforms(self.transforms).T, deformer._phi_t)
-                after = np.matmul(stacked_transforms(transforms).T, deformer._phi_t)
+                # B' is linear in the transforms, so its change is one product with their change.
+                shift = np.matmul(stacked_transforms(transforms - self.transforms).T, deformer._phi_t)
                 old_free, old_fixed = self._blended
                 self._blended = deformer._blended_rotations(transforms)
                 turns = [
@@ -508,7 +508,7 @@ class RigidSteps:
                     for new, old in zip(self._blended, (old_free, old_fixed), strict=True)
                 ]
                 deformer._handle_targets_into(transforms, self._work)
-                self._iterate.retarget(self._work[:, deformer._constrained_columns], *turns, shift=after - before)
+                self._iterate.retarget(self._work[:, deformer._constrained_columns], *turns, shift=shift)
             else:
                 deformer._handle_targets_into(transforms, self._work)
         self.transforms = transforms
