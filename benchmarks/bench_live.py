@@ -19,8 +19,6 @@ Outputs in ``--out``: ``live.md`` and ``live.json``.
 """
 
 import argparse
-import datetime
-import json
 import time
 from pathlib import Path
 
@@ -28,7 +26,7 @@ import numpy as np
 
 from scripts import blender_session
 
-from . import measure
+from . import measure, report
 from .cases import Case, quality_cases
 from .meshes import bumpy_grid, lift_transforms, strip_handles
 from .real_cases import real_cases
@@ -145,18 +143,8 @@ def main(argv=None):
         row = drag(case, args.ticks)
         rows.append(row)
         print(row, flush=True)
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [
-        f"# Live Edit with Rigid rotations ({stamp}, {time.perf_counter() - started:.0f} s)",
-        "",
-        f"Machine: {machine}.",
-        "",
-        markdown(rows, args.ticks),
-    ]
-    (args.out / "live.md").write_text("\n".join(lines) + "\n")
-    (args.out / "live.json").write_text(json.dumps({"machine": machine, "date": stamp, "live": rows}, indent=1))
-    print("\n".join(lines))
-    print(f"wrote {args.out / 'live.md'}")
+    sections = [markdown(rows, args.ticks)]
+    report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, {"live": rows})
 
 
 if __name__ == "__main__":

@@ -21,12 +21,10 @@ case, ``large_motion_<case>.png`` (rest, the course, the defaults, Laplacian Def
 """
 
 import argparse
-import datetime
-import json
 import time
 from pathlib import Path
 
-from . import measure, pictures
+from . import measure, pictures, report
 from .cases import Case, quality_cases
 from .measure import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_name
 from .meshes import bumpy_grid, lift_transforms, strip_handles
@@ -169,43 +167,16 @@ def main(argv=None):
     budget_rows = [] if args.skip_budgets else budgets()
     if not args.skip_pictures:
         pictures.large_motion_pictures(results, args.out)
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [
-        f"# Quality at large motions ({stamp}, {time.perf_counter() - started:.0f} s)",
-        "",
-        f"Machine: {machine}.",
-        "",
+    sections = [
         quality_markdown(results),
-        "",
         "Compact (largest / 99th / 1st percentile edge-length ratio, folded triangles):",
-        "",
         compact_markdown(results),
-        "",
         verdicts(results),
     ]
     if budget_rows:
-        lines += [
-            "",
-            "## Speed of the quality modes (2 handles, through the operators)",
-            "",
-            budget_markdown(budget_rows),
-        ]
-    (args.out / "quality.md").write_text("\n".join(lines) + "\n")
-    plain = [
-        {
-            "case": case.mesh,
-            "vertices": case.n_vertices,
-            "method": method,
-            **{k: v for k, v in row.items() if k != "positions"},
-        }
-        for case, rows in results
-        for method, row in rows.items()
-    ]
-    (args.out / "quality.json").write_text(
-        json.dumps({"machine": machine, "date": stamp, "quality": plain, "budgets": budget_rows}, indent=1)
-    )
-    print("\n".join(lines))
-    print(f"wrote {args.out / 'quality.md'}")
+        sections += ["## Speed of the quality modes (2 handles, through the operators)", budget_markdown(budget_rows)]
+    data = {"quality": report.plain_rows(results), "budgets": budget_rows}
+    report.write_outputs(args.out, "quality", "Quality at large motions", started, machine, sections, data)
 
 
 if __name__ == "__main__":

@@ -16,14 +16,12 @@ Laplacian Deform 3 iterations).
 """
 
 import argparse
-import datetime
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from . import pictures
+from . import pictures, report
 from .bench_quality import compact_markdown, measure_case, run_cases
 from .measure import laplacian_name
 from .real_cases import real_cases
@@ -98,28 +96,13 @@ def main(argv=None):
             laplacian_name(3): "Laplacian Deform, 3 it",
         }
         pictures.large_motion_pictures(results, args.out, shown=shown, prefix="real")
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [
-        f"# Real meshes pulled and turned ({stamp}, {time.perf_counter() - started:.0f} s)",
-        "",
-        f"Machine: {machine}.",
-        "",
+    sections = [
         "Largest / 99th / 1st percentile edge-length ratio, folded triangles beyond the rest mesh's:",
-        "",
         compact_markdown(results),
-        "",
         verdicts(results),
     ]
-    (args.out / "real.md").write_text("\n".join(lines) + "\n")
-    plain = [
-        {"case": case.mesh, "vertices": case.n_vertices, "method": method}
-        | {k: v for k, v in row.items() if k != "positions"}
-        for case, rows in results
-        for method, row in rows.items()
-    ]
-    (args.out / "real.json").write_text(json.dumps({"machine": machine, "date": stamp, "real": plain}, indent=1))
-    print("\n".join(lines))
-    print(f"wrote {args.out / 'real.md'}")
+    data = {"real": report.plain_rows(results)}
+    report.write_outputs(args.out, "real", "Real meshes pulled and turned", started, machine, sections, data)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,41 @@
 """The benchmarks' report: the machine it ran on, the speed table and the move-time plot."""
 
+import datetime
+import json
 import os
 import platform
+import time
 
 import numpy as np
 
 from .measure import CORE, OURS, laplacian_name
+
+
+def write_outputs(out, stem, title, started, machine, sections, data):
+    """Write ``<stem>.md`` (a dated title, the machine, then the Markdown sections) and ``<stem>.json``
+    (the machine, the date and ``data``, a dict) into ``out``; print the page; return its lines.
+
+    started: ``time.perf_counter()`` when the benchmark began (the title says how long it took).
+    """
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"# {title} ({stamp}, {time.perf_counter() - started:.0f} s)", "", f"Machine: {machine}."]
+    for section in sections:
+        lines += ["", section]
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.json").write_text(json.dumps({"machine": machine, "date": stamp, **data}, indent=1))
+    print("\n".join(lines))
+    print(f"wrote {out / f'{stem}.md'}")
+    return lines
+
+
+def plain_rows(results):
+    """The ``[(case, {method: row})]`` of a quality benchmark as JSON-ready rows, without positions."""
+    return [
+        {"case": case.mesh, "vertices": case.n_vertices, "method": method}
+        | {key: value for key, value in row.items() if key != "positions"}
+        for case, rows in results
+        for method, row in rows.items()
+    ]
 
 
 def fmt(value, digits):

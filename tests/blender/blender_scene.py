@@ -77,3 +77,11 @@ def two_handle_grid(name="Grid", side=21):
     add_handle(ob, "fixed", np.flatnonzero(vertices[:, 0] < -0.7), with_empty=False)
     empty = add_handle(ob, "tip", np.flatnonzero(vertices[:, 0] > 0.7))
     return ob, empty, vertices
+
+
+def bind_and_lift(empty, dz):
+    """Bind the active object, lift its handle's Empty by dz and Update: a posed, bound mesh."""
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += dz
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()

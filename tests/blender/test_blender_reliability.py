@@ -6,6 +6,7 @@ import pytest
 from blender_scene import (
     activate,
     add_handle,
+    bind_and_lift,
     core_options,
     evaluated_positions,
     grid,
@@ -69,10 +70,7 @@ def test_rotated_scaled_parented_object_and_parented_empty(empty_scene):
 
 def test_deleted_empty_is_a_fixed_anchor(empty_scene):
     ob, empty, vertices = two_handle_grid()
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.5
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.5)
     bpy.data.objects.remove(empty)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # both handles at rest again
@@ -136,10 +134,7 @@ def test_face_change_refuses_update_and_reset_still_restores(empty_scene):
     import bmesh  # importable only once bpy is
 
     ob, empty, vertices = two_handle_grid()
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.5
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.5)
     edit = bmesh.new()
     edit.from_mesh(ob.data)
     edit.faces.ensure_lookup_table()
@@ -196,10 +191,7 @@ def test_shape_keys_show_the_result_in_the_evaluated_mesh(empty_scene):
     ob, empty, vertices = two_handle_grid()
     ob.shape_key_add(name="Basis")
     ob.shape_key_add(name="Smile").value = 0.0
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.5
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.5)
     tip = vertices[:, 0] > 0.7
     np.testing.assert_allclose(evaluated_positions(ob)[tip, 2], vertices[tip, 2] + 0.5, atol=1e-5)
     bpy.ops.object.detail_deform_reset()
@@ -249,10 +241,7 @@ def test_two_objects_bound_at_once_follow_their_own_empties(empty_scene):
 
 def test_save_and_reload_rebuilds_the_binding_from_the_file(empty_scene, tmp_path, glue):
     ob, empty, vertices = two_handle_grid()
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.5
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.5)
     deformed = positions(ob)
     path = str(tmp_path / "bound.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)

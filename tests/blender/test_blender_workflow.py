@@ -4,6 +4,7 @@ import bpy
 import numpy as np
 import pytest
 from blender_scene import (
+    bind_and_lift,
     core_options,
     evaluated_positions,
     grid,
@@ -125,10 +126,7 @@ def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):
 
 def test_apply_makes_the_result_the_new_rest(bent_grid, glue):
     ob, empty, _vertices = bent_grid
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.3
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.3)
     deformed = positions(ob)
     assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}
     assert not ob.detail_deform.is_bound
@@ -140,10 +138,7 @@ def test_apply_makes_the_result_the_new_rest(bent_grid, glue):
 
 def test_unbind_restores_the_rest_shape(bent_grid, glue):
     ob, empty, vertices = bent_grid
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.3
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.3)
     assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}
     assert not ob.detail_deform.is_bound
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
@@ -153,10 +148,7 @@ def test_unbind_restores_the_rest_shape(bent_grid, glue):
 
 def test_rebind_keeps_the_pose_and_the_rest(bent_grid, glue):
     ob, empty, vertices = bent_grid
-    bpy.ops.object.detail_deform_bind()
-    empty.location.z += 0.4
-    bpy.context.view_layer.update()
-    bpy.ops.object.detail_deform_update()
+    bind_and_lift(empty, 0.4)
     posed = positions(ob)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
     np.testing.assert_allclose(positions(ob), posed, atol=1e-6)
