@@ -7,8 +7,8 @@ bumpy tubes bent 90 and 150 degrees about the top's centre and twisted 180; a tu
 70), in one bpy process, each method on its own fresh object through Blender's own interfaces:
 
 - ours through the operators (bind, Empties posed, ``detail_deform_update``), in three settings: the
-  course (detail size 0, Linear), Auto detail size with Linear (also Live Edit's preview while a
-  handle moves), and the add-on's defaults (Auto detail size, Rigid);
+  course (detail size 0, Linear), Auto detail size with Linear (also what Live Edit shows until a
+  drag's first Rigid step), and the add-on's defaults (Auto detail size, Rigid);
 - Laplacian Deform with a Hook per moving handle, iterations 1 and 3 (as ``bench_vs_laplacian``).
 
 Measured on the evaluated mesh at the full pose (``deform_addon.core.quality``): the largest, 99th and
@@ -30,7 +30,7 @@ from .measure import COURSE_SETTINGS, DEFAULT_SETTINGS, laplacian_name
 from .meshes import bumpy_grid, lift_transforms, strip_handles
 
 #: Our settings: row name -> ``Object.detail_deform`` values set before Bind. (Rigid does not depend
-#: on the detail size; Auto with Linear is also what Live Edit shows while a handle moves.)
+#: on the detail size; Auto with Linear is also what Live Edit shows until a drag's first Rigid step.)
 OURS = {
     "ours: course (detail 0, Linear)": COURSE_SETTINGS,
     "ours: Auto detail size, Linear": {"rotations": "LINEAR"},

@@ -4,8 +4,8 @@ Run: ``.venv/bin/python -m benchmarks.bench_real [--out out/bench] [--skip-pictu
 
 For every scene of ``benchmarks.real_cases.real_cases`` (libigl's tutorial knight and head with their
 selections, the armadillo and the course's hand grabbed and pulled or turned), in one bpy process:
-ours through the operators in the three settings of ``bench_quality`` (the course, Auto + Linear as
-Live Edit previews it, the defaults), Laplacian Deform with Hooks (1 and 3 iterations), and libigl's
+ours through the operators in the three settings of ``bench_quality`` (the course, Auto + Linear, the
+defaults), Laplacian Deform with Hooks (1 and 3 iterations), and libigl's
 ARAP (``igl.ARAPData``: its default spokes-and-rims energy, 10 iterations, the same hard
 constraints, started from the rest shape). The same measures as the quality table: largest / 99th /
 1st percentile edge-length ratio, folded triangles beyond the rest mesh's, handle miss.

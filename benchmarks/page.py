@@ -94,8 +94,8 @@ SECTIONS = (
         "table.md",
         "Speed against Laplacian Deform",
         "benchmarks.bench_vs_laplacian",
-        "Bind and move times of ours (Linear rotations, the Auto detail size: what Live Edit shows while an "
-        "Empty moves) and of Laplacian Deform, in one Blender process, on bumpy grids, the survey's bumpy "
+        "Bind and move times of ours (Linear rotations, the Auto detail size: what Live Edit shows for the first "
+        "moment of a drag) and of Laplacian Deform, in one Blender process, on bumpy grids, the survey's bumpy "
         "plane and the subdivided hand, with 2 and 8 handles; the core alone beside them; then the "
         "survey's scenarios side by side.",
         tables=("the speed tables against Laplacian Deform", "the move-time plot", "the survey's pictures"),
