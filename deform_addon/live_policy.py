@@ -10,6 +10,8 @@ step of a drag is ready, the linear result shows. With Linear rotations, or a st
 result, every write is final and made on the spot.
 """
 
+import logging
+
 import numpy as np
 
 from . import cache, enums
@@ -17,6 +19,8 @@ from .binding import ensure_binding
 from .core.rigid_worker import RigidWorker
 from .poses import handle_transforms
 from .update import handles_moved, show_result, update
+
+log = logging.getLogger(__name__)
 
 #: With Rigid rotations, Live Edit and Follow Empties show the exact result once no handle has moved
 #: for this long (seconds); before, a drag's warm steps.
@@ -59,6 +63,10 @@ class Settling:
             binding.final_posted = True
         if moved:
             binding.final_posted = False
+        if worker.error is not None:  # a pose the worker could not compute: the result on the spot
+            log.warning("The rigid worker of %s failed (%s); updating on the main thread.", ob.name, worker.error)
+            worker.error = None
+            return update(ob, depsgraph=depsgraph)
         result = worker.take()
         if result is not None and (result.final or not resting):
             show_result(ob, result.transforms, result.positions, "rigid" if result.final else PREVIEW)

@@ -231,3 +231,22 @@ def test_live_switch_on_an_unbound_object_binds_it(scene_with_handle):
     ob, _empty, _vertices = scene_with_handle
     ob.detail_deform.follow_empties = True
     assert ob.detail_deform.is_bound and ob.detail_deform.follow_empties
+
+
+def test_a_pose_the_rigid_worker_cannot_compute_is_updated_on_the_spot(scene_with_handle, glue, monkeypatch):
+    """A failure beside the main thread must not leave the mesh waiting: the tick computes the result."""
+    ob, empty, vertices = scene_with_handle
+    session = glue.live_edit.LiveSession(ob)
+    now = [100.0]
+    session.clock = lambda: now[0]
+    session.tick()
+    worker = glue.binding.ensure_binding(ob).rigid_worker
+    monkeypatch.setattr(worker, "_step", lambda transforms: 1 / 0)
+    move(empty, 0.5)
+    session.tick()
+    assert worker.wait(timeout=30) and isinstance(worker.error, ZeroDivisionError)
+    assert session.tick() == "updated"
+    assert worker.error is None
+    shown = positions(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(shown, positions(ob))  # the full Rigid result, as Update gives it
