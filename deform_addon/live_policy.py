@@ -53,21 +53,20 @@ class Settling:
         transforms = handle_transforms(ob, depsgraph)  # read once a tick: the worker gets these too
         shown = binding.shown is not None and np.array_equal(binding.shown[1], transforms)
         moved = not shown and not _posted_last(binding, transforms)
-        if moved:
-            self.moved_at = now
-            worker.post(transforms)
-            binding.posted = transforms
-        resting = self.seconds_to_rest(now) == 0
-        if resting and not binding.final_posted:
-            worker.post(transforms, final=True)
-            binding.final_posted = True
-        if moved:
-            binding.final_posted = False
         if worker.error is not None:  # a pose the worker could not compute: the result on the spot
             log.warning("The rigid worker of %s failed (%s); updating on the main thread.", ob.name, worker.error)
             worker.error = None
             return update(ob, depsgraph=depsgraph)
-        result = worker.take()
+        result = worker.take()  # what finished before this tick: a pose posted now is answered at a later one
+        if moved:
+            self.moved_at = now
+            worker.post(transforms)
+            binding.posted = transforms
+            binding.final_posted = False
+        resting = self.seconds_to_rest(now) == 0
+        if resting and not binding.final_posted:
+            worker.post(transforms, final=True)
+            binding.final_posted = True
         if result is not None and (result.final or not resting):
             show_result(ob, result.transforms, result.positions, "rigid" if result.final else PREVIEW)
             return True

@@ -233,8 +233,8 @@ def test_live_switch_on_an_unbound_object_binds_it(scene_with_handle):
     assert ob.detail_deform.is_bound and ob.detail_deform.follow_empties
 
 
-def test_a_pose_the_rigid_worker_cannot_compute_is_updated_on_the_spot(scene_with_handle, glue, monkeypatch):
-    """A failure beside the main thread must not leave the mesh waiting: the tick computes the result."""
+def test_a_pose_the_rigid_worker_cannot_compute_is_updated_on_the_spot(scene_with_handle, glue, monkeypatch, caplog):
+    """A failure beside the main thread must not leave the mesh waiting: a tick computes the result."""
     ob, empty, vertices = scene_with_handle
     session = glue.live_edit.LiveSession(ob)
     now = [100.0]
@@ -243,10 +243,10 @@ def test_a_pose_the_rigid_worker_cannot_compute_is_updated_on_the_spot(scene_wit
     worker = glue.binding.ensure_binding(ob).rigid_worker
     monkeypatch.setattr(worker, "_step", lambda transforms: 1 / 0)
     move(empty, 0.5)
+    session.tick()  # the failure may come back within this tick or before the next one
+    assert worker.wait(timeout=30)
     session.tick()
-    assert worker.wait(timeout=30) and isinstance(worker.error, ZeroDivisionError)
-    assert session.tick() == "updated"
-    assert worker.error is None
+    assert worker.error is None and "rigid worker of Grid failed" in caplog.text
     shown = positions(ob)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(shown, positions(ob))  # the full Rigid result, as Update gives it
