@@ -27,8 +27,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import kernels
+from .coarse import CoarseRigid
 from .normals import VertexNormals
 from .parallel import piece_bounds, run_together
+from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
 FIRST_POWER_STEPS = 24
@@ -53,7 +55,19 @@ class RigidRefinement:
     rotation a free vertex's right side reads is fitted to all the triangles around its vertex.
     """
 
-    def __init__(self, cotangent, triangles, triangle_weights, rest_t, free, fixed, factor, mass=None, smoothness=0.0):
+    def __init__(
+        self,
+        cotangent,
+        triangles,
+        triangle_weights,
+        rest_t,
+        free,
+        fixed,
+        factor,
+        mass=None,
+        smoothness=0.0,
+        coarse=None,
+    ):
         self.fixed_used = _fixed_in_reach(triangles, free, fixed, len(rest_t[0]))
         used = np.concatenate([free, fixed[self.fixed_used]])
         self.free = free
@@ -79,6 +93,20 @@ class RigidRefinement:
         # singular value and the rotation about the normal is ill-posed. The normal, weighted like half
         # the edges around the vertex, makes the fit full rank (rest normal -> deformed normal).
         self._normal_term = self._energy.edge_weight_around / 2 * self._rest_normals  # (3, n)
+        #: The coarse problem (``coarse.CoarseRigid``) or None; coarse: None, or ``(fixed_handle (n_c,)
+        #: int, H, clusters)`` to build one.
+        self.coarse = None
+        if coarse is not None:
+            fixed_handle, n_handles, clusters = coarse
+            self.coarse = CoarseRigid(
+                system[:n_free][:, :n_free],
+                self._coupling,
+                self._energy,
+                rest_t[:, used],
+                np.asarray(fixed_handle)[self.fixed_used],
+                n_handles,
+                clusters,
+            )
         self._pieces = piece_bounds(n, most=2)  # of the fit (all vertices used)
         self._free_pieces = piece_bounds(n_free, most=2)  # of the right side (the free ones)
 
@@ -116,21 +144,11 @@ class RigidRefinement:
 
     def _fit_rotations_numpy(self, p, quaternions):
         """``_fit_rotations`` in numpy (the reference, and where numba is missing)."""
-        n = p.shape[1]
         covariance = self._energy.covariances_numpy(p)
         covariance += self._normal_term[:, None, :] * self._normals(p)[None, :, :]
-        horn = _horn_matrix(covariance)
-        q = quaternions
-        steps = POWER_STEPS
-        if q is None:
-            q = np.zeros((4, n))
-            q[0] = 1.0
-            steps = FIRST_POWER_STEPS
-        shift = np.sqrt(np.einsum("abn,abn->n", covariance, covariance)) * np.sqrt(3.0)  # faster than a sum
-        for _ in range(steps):
-            q = np.einsum("abn,bn->an", horn, q) + shift * q
-            q /= np.sqrt((q * q).sum(axis=0))
-        return _rotation_matrices(q), q
+        steps = FIRST_POWER_STEPS if quaternions is None else POWER_STEPS
+        q = fit_quaternions(covariance, quaternions, steps)
+        return rotation_matrices(q), q
 
     def _right_side(self, rotations, fixed_part):
         """Return the right side of the free vertices' solve, ``(n_f, 3)``: ``b_f - fixed_part``, where
@@ -166,6 +184,11 @@ class RigidIterate:
         self.steps = 0
 
     @property
+    def system(self):
+        """The ``RigidRefinement`` stepped."""
+        return self._system
+
+    @property
     def free_positions(self):
         """The free vertices' positions after the steps so far, ``(3, n_f)`` (a view: copy to keep)."""
         return self._positions[:, : self._n_free]
@@ -174,7 +197,7 @@ class RigidIterate:
         """Take one step: fit the rotations (or take the given or turned ones), then solve."""
         system = self._system
         if self.steps == 0 and self._impose_first:
-            rotations = _rotation_matrices(self._quaternions)
+            rotations = rotation_matrices(self._quaternions)
         else:
             rotations, self._quaternions = system._fit_rotations(self._positions, self._quaternions)
         self._positions[:, : self._n_free] = system.factor.solve(system._right_side(rotations, self._fixed_part)).T
@@ -196,7 +219,7 @@ class RigidIterate:
             self._positions[:, : self._n_free] += shift
         if turn_free is not None and self._quaternions is not None:
             turn = np.hstack([turn_free, turn_fixed[:, fixed_used]])
-            self._quaternions = _quaternion_product(turn, self._quaternions)
+            self._quaternions = quaternion_product(turn, self._quaternions)
         self._impose_first = self._impose_first and self.steps == 0
 
 
@@ -343,83 +366,3 @@ class _ThreadedNormals:
 
         run_together([partial(fill, block) for block in self._blocks])
         return normals
-
-
-def blended_rotations(transforms, weights):
-    """Return ``(4, k)`` unit quaternions: the handles' rotations blended with ``(H, k)`` weights.
-
-    transforms: ``(H, 4, 4)``; the rotation of each is the orthogonal factor of its 3x3 part (a scale
-    or shear is left out). Each quaternion is taken on the hemisphere of the first handle's, so two
-    handles half a turn apart blend through the quarter turn.
-    """
-    quaternions = np.empty((len(transforms), 4))
-    for h, T in enumerate(transforms):
-        u, _, vt = np.linalg.svd(T[:3, :3])
-        rotation = u @ vt
-        if np.linalg.det(rotation) < 0:
-            rotation = u @ np.diag([1.0, 1.0, -1.0]) @ vt
-        quaternions[h] = _quaternion(rotation)
-    quaternions[quaternions @ quaternions[0] < 0] *= -1
-    blended = quaternions.T @ weights
-    length = np.sqrt((blended * blended).sum(axis=0))
-    blended[:, length < 1e-12] = np.array([1.0, 0.0, 0.0, 0.0])[:, None]
-    length[length < 1e-12] = 1.0
-    return blended / length
-
-
-def _quaternion(rotation):
-    """Return the unit quaternion (w, x, y, z) of a 3x3 rotation matrix (Horn's matrix of it)."""
-    eigenvalues, vectors = np.linalg.eigh(_horn_matrix(rotation.T[:, :, None])[:, :, 0])
-    return vectors[:, np.argmax(eigenvalues)]
-
-
-def _horn_matrix(c):
-    """Return Horn's ``(4, 4, n)`` symmetric matrices of ``(3, 3, n)`` covariances ``C[a, b] = sum e_a d_b``.
-
-    Its dominant eigenvector is the unit quaternion of the rotation R maximising ``sum d . R e``.
-    """
-    sxx, sxy, sxz = c[0, 0], c[0, 1], c[0, 2]
-    syx, syy, syz = c[1, 0], c[1, 1], c[1, 2]
-    szx, szy, szz = c[2, 0], c[2, 1], c[2, 2]
-    horn = np.empty((4, 4, *sxx.shape))
-    horn[0, 0] = sxx + syy + szz
-    horn[1, 1] = sxx - syy - szz
-    horn[2, 2] = -sxx + syy - szz
-    horn[3, 3] = -sxx - syy + szz
-    for a, b, u, v, combine in (
-        (0, 1, syz, szy, np.subtract),
-        (0, 2, szx, sxz, np.subtract),
-        (0, 3, sxy, syx, np.subtract),
-        (1, 2, sxy, syx, np.add),
-        (1, 3, szx, sxz, np.add),
-        (2, 3, syz, szy, np.add),
-    ):  # each entry off the diagonal once, then mirrored
-        combine(u, v, out=horn[a, b])
-        horn[b, a] = horn[a, b]
-    return horn
-
-
-def _quaternion_product(a, b):
-    """Return the ``(4, n)`` products ``a b`` of ``(4, n)`` quaternions (w, x, y, z): b, then a."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def _rotation_matrices(q):
-    """Return the ``(3, 3, n)`` rotation matrices of ``(4, n)`` unit quaternions (w, x, y, z)."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )

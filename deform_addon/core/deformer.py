@@ -27,10 +27,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import kernels
-from .arap import RigidIterate, RigidRefinement, _quaternion_product, blended_rotations
+from .arap import RigidIterate, RigidRefinement
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
+from .coarse import CLUSTERS, CoarseIterate
 from .details import Details
+from .rotations import blended_rotations, quaternion_product
 from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
@@ -57,6 +59,16 @@ SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 #: their system, instead of a factor of their own: memory and bind time matter more there than
 #: the faster solves of cholespy.
 REFACTOR_ABOVE = 400_000
+
+#: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of
+#: ``coarse.CLUSTERS`` clusters (``COARSE_STEPS`` steps there), then takes ``FINE_STEPS`` steps of the
+#: full one from them instead of ``rigid_iterations``.
+COARSE_ABOVE = 20_000
+COARSE_STEPS = 12
+FINE_STEPS = 1
+
+#: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
+DRAG_COARSE_STEPS = 6
 
 
 class Deformer:
@@ -303,22 +315,43 @@ class Deformer:
         The handle columns hold the targets already. surface: ``"rest"`` keeps S rigid (the result),
         ``"smooth"`` keeps B rigid (the smooth deformed stage); transforms: the checked ``(H, 4, 4)``.
         """
-        iterate = self._start_rigid(work, surface, transforms)
-        for _ in range(self.rigid_iterations):
+        iterate, _ = self._start_rigid(work, surface, transforms)
+        for _ in range(self._full_steps(surface)):
             iterate.step()
         work[:, : len(self._free)] = iterate.free_positions
 
     def _start_rigid(self, work, surface, transforms):
         """Return the ``arap.RigidIterate`` from the ``(3, n)`` work columns (free: the start, handles:
-        the targets). The first step takes the handles' rotations blended with the basis's weights (a
-        twist then turns instead of pinching, and the start positions do not matter); the others fit them.
+        the targets), and the ``coarse.CoarseIterate`` it started from (None below ``COARSE_ABOVE``).
+
+        The first step takes the handles' rotations blended with the basis's weights (a twist then
+        turns instead of pinching, and the start positions do not matter), or on a large mesh the
+        rotations the coarse problem settles on from those; the others fit them.
         """
-        return RigidIterate(
-            self._rigid_system(surface),
-            work[:, : len(self._free)],
-            work[:, self._constrained_columns],
-            *self._blended_rotations(transforms),
-        )
+        system = self._rigid_system(surface)
+        fixed_t = work[:, self._constrained_columns]
+        start_free, start_fixed = self._blended_rotations(transforms)
+        coarse = None
+        if system.coarse is not None:
+            coarse = CoarseIterate(
+                system.coarse,
+                fixed_t[:, system.fixed_used],
+                blended_rotations(transforms, system.coarse.cluster_weights(self._phi_t[3::4])),
+                self._handle_rotations(transforms),
+            )
+            for _ in range(COARSE_STEPS):
+                coarse.step()
+            start_free = coarse.vertex_quaternions()
+        return RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed), coarse
+
+    def _full_steps(self, surface):
+        """Return how many steps of the full problem a rigid move of ``surface`` takes."""
+        coarse = self._rigid_system(surface).coarse is not None
+        return min(FINE_STEPS, self.rigid_iterations) if coarse else self.rigid_iterations
+
+    def _handle_rotations(self, transforms):
+        """Return the ``(4, H)`` quaternions of the handles' own rotations (on one hemisphere)."""
+        return blended_rotations(transforms, np.eye(self.n_handles))
 
     def _blended_rotations(self, transforms):
         """Return the ``(4, n_f)`` and ``(4, n_c)`` quaternions of the handles' rotations blended with
@@ -365,9 +398,16 @@ class Deformer:
                 shared.factor if shared is not None else self._factor_rigid,
                 mass=self._operators.mass,
                 smoothness=self.rigid_smoothness,
+                coarse=self._coarse_request(),
             )
             self.timings[f"rigid {surface}"] = time.perf_counter() - started
         return self._rigid[surface]
+
+    def _coarse_request(self):
+        """Return ``RigidRefinement``'s coarse argument: None below ``COARSE_ABOVE`` free vertices."""
+        if len(self._free) < COARSE_ABOVE:
+            return None
+        return self.handle_ids[self._constrained], self.n_handles, CLUSTERS
 
     def smooth_surface(self, transforms, *, rotations=None):
         """Return B', ``(n, 3)`` (read-only), for ``(H, 4, 4)`` handle transforms, without the details.
@@ -469,49 +509,91 @@ class RigidSteps:
     def __init__(self, deformer, transforms):
         self._deformer = deformer
         self.transforms = check_transforms(transforms, deformer.n_handles)
+        self._iterate = self._coarse = self._blended = None
+        self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
+        self.steps_since_retarget = 0
         with deformer._lock:
             self._work = np.empty_like(deformer._result_work)
             self._work[...] = deformer._result_work  # the vertices kept at rest
             deformer._smooth_into(self.transforms, self._work)  # the linear B' as the start
-            self._iterate = deformer._start_rigid(self._work, "rest", self.transforms) if len(deformer._free) else None
-            self._blended = deformer._blended_rotations(self.transforms) if len(deformer._free) else None
+            if len(deformer._free):
+                self._iterate, self._coarse = deformer._start_rigid(self._work, "rest", self.transforms)
+                self._blended = deformer._blended_rotations(self.transforms)
+                if self._coarse is not None:
+                    self._cluster_weights = self._iterate.system.coarse.cluster_weights(deformer._phi_t[3::4])
+                    self._blended_clusters = blended_rotations(self.transforms, self._cluster_weights)
+        #: How many steps from the start make the full result (``Deformer.deform``'s).
+        self.full_steps = deformer._full_steps("rest") if len(deformer._free) else 0
 
     @property
     def steps(self):
-        """How many steps were taken since the start (``retarget`` does not reset it)."""
-        return 0 if self._iterate is None else self._iterate.steps
+        """How many steps of the full problem were taken since the start (``retarget`` does not reset it)."""
+        return 0 if self._iterate is None else self._steps_before + self._iterate.steps
+
+    _steps_before = 0  # the steps of the full problems a coarse drag restarted from
 
     def step(self):
-        """Take one as-rigid-as-possible step (nothing where no vertex is free)."""
-        if self._iterate is not None:
-            with self._deformer._lock:
-                self._iterate.step()
+        """Take one as-rigid-as-possible step (nothing where no vertex is free).
+
+        After a retarget on a large mesh, the first step settles the coarse problem again (a few
+        steps from its last state) and solves the full one once with its rotations.
+        """
+        if self._iterate is None:
+            return
+        deformer = self._deformer
+        with deformer._lock:
+            if self._restart:
+                for _ in range(DRAG_COARSE_STEPS):
+                    self._coarse.step()
+                self._steps_before += self._iterate.steps
+                self._iterate = RigidIterate(
+                    self._iterate.system,
+                    self._iterate.free_positions,
+                    self._work[:, deformer._constrained_columns],
+                    self._coarse.vertex_quaternions(),
+                    self._blended[1],
+                )
+                self._restart = False
+            self._iterate.step()
+        self.steps_since_retarget += 1
 
     def retarget(self, transforms):
         """Move the handles to ``(H, 4, 4)`` transforms; the next step starts from where this one is.
 
-        The free vertices move by the change of the linear result, and the last rotations turn by the
-        change of the blended handle rotations before the next fit starts from them. One step a move
-        then keeps up with a drag that pulls or bends; a fast twist still folds where the full result
-        does not.
+        The rotations turn by the change of the blended handle rotations before the next fit starts
+        from them. On a large mesh those are the coarse problem's, and the next step takes a few coarse
+        steps and one solve of the full problem: close to the full result at every move. Otherwise the
+        free vertices move by the change of the linear result and the next step is one of the full
+        problem: one step a move keeps up with a drag that pulls or bends; a fast twist still folds
+        where the full result does not, until a few more steps are taken.
         """
         deformer = self._deformer
         transforms = check_transforms(transforms, deformer.n_handles)
         with deformer._lock:
+            deformer._handle_targets_into(transforms, self._work)
             if self._iterate is not None:
-                # B' is linear in the transforms, so its change is one product with their change.
-                shift = np.matmul(stacked_transforms(transforms - self.transforms).T, deformer._phi_t)
                 old_free, old_fixed = self._blended
                 self._blended = deformer._blended_rotations(transforms)
                 turns = [
-                    _quaternion_product(new, _conjugate(old))
+                    quaternion_product(new, _conjugate(old))
                     for new, old in zip(self._blended, (old_free, old_fixed), strict=True)
                 ]
-                deformer._handle_targets_into(transforms, self._work)
-                self._iterate.retarget(self._work[:, deformer._constrained_columns], *turns, shift=shift)
-            else:
-                deformer._handle_targets_into(transforms, self._work)
+                fixed_t = self._work[:, deformer._constrained_columns]
+                if self._coarse is not None:
+                    old_clusters = self._blended_clusters
+                    self._blended_clusters = blended_rotations(transforms, self._cluster_weights)
+                    self._coarse.retarget(
+                        fixed_t[:, self._iterate.system.fixed_used],
+                        deformer._handle_rotations(transforms),
+                        turn=quaternion_product(self._blended_clusters, _conjugate(old_clusters)),
+                    )
+                    self._restart = True
+                else:
+                    # B' is linear in the transforms, so its change is one product with their change.
+                    shift = np.matmul(stacked_transforms(transforms - self.transforms).T, deformer._phi_t)
+                    self._iterate.retarget(fixed_t, *turns, shift=shift)
         self.transforms = transforms
+        self.steps_since_retarget = 0
 
     def result(self, out=None):
         """Return the ``(n, 3)`` positions after the steps so far (into ``out``, as ``Deformer.deform``)."""

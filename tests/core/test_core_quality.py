@@ -8,10 +8,10 @@ from helpers_data import SURVEY_SCENARIOS
 
 from benchmarks.cases import other_cases, rotation_about, tube_scene
 from deform_addon.core import Deformer, read_def, read_mesh, read_sel
-from deform_addon.core.arap import _horn_matrix, _rotation_matrices
 from deform_addon.core.bilaplacian import mesh_operators
 from deform_addon.core.handle_files import survey_handles
 from deform_addon.core.quality import folded_triangles, measure
+from deform_addon.core.rotations import horn_matrix, rotation_matrices
 from deform_addon.core.smooth_rest import default_detail_size
 
 
@@ -101,9 +101,9 @@ def test_rotation_fit_matches_the_svd_solution():
     spokes = rng.normal(size=(n, 6, 3))
     moved = np.einsum("nab,nkb->nka", truth, spokes) + 0.05 * rng.normal(size=(n, 6, 3))
     covariance = np.einsum("nka,nkb->abn", spokes, moved)
-    horn = _horn_matrix(covariance)
+    horn = horn_matrix(covariance)
     q = np.linalg.eigh(horn.transpose(2, 0, 1))[1][:, :, -1].T
-    fitted = _rotation_matrices(q).transpose(2, 0, 1)
+    fitted = rotation_matrices(q).transpose(2, 0, 1)
     u, _, vt = np.linalg.svd(covariance.transpose(2, 0, 1))
     flip = np.sign(np.linalg.det(np.einsum("nab,nbc->nac", vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
     u[:, :, 2] *= flip[:, None]

@@ -3,6 +3,7 @@ that keep up with a drag."""
 
 import numpy as np
 import pytest
+from helpers_drag import dragged
 
 from benchmarks.real_cases import other_real_cases
 from deform_addon.core import Deformer
@@ -23,9 +24,9 @@ def test_the_steps_of_one_pose_are_the_rigid_result_to_the_last_bit(name):
     deformer = bound(case)
     steps = deformer.rigid_steps(case.pose)
     deformer.deform(case.pose, rotations="linear")  # a move between the steps does not disturb them
-    for _ in range(deformer.rigid_iterations):
+    for _ in range(steps.full_steps):
         steps.step()
-    assert steps.steps == deformer.rigid_iterations
+    assert steps.steps == steps.full_steps
     np.testing.assert_array_equal(steps.result(), deformer.deform(case.pose))
 
 
@@ -36,16 +37,7 @@ def test_one_warm_step_a_move_keeps_up_with_a_drag():
     deformer = bound(case)
     held = np.unique(case.handle_ids[case.handle_ids >= 0])
     order = np.concatenate([np.flatnonzero(case.handle_ids == h) for h in held])
-    steps = None
-    for k in range(1, 21):
-        transforms = case.transforms(k / 20)
-        if steps is None:
-            steps = deformer.rigid_steps(transforms)
-        else:
-            steps.retarget(transforms)
-        steps.step()
-        if k % 5:
-            continue
+    for transforms, steps in dragged(deformer, case, 20, every=5):
         targets = np.concatenate([case.targets(transforms, h) for h in held])
         live = measure(case.vertices, steps.result(), case.triangles, order, targets)
         full = measure(case.vertices, deformer.deform(transforms), case.triangles)

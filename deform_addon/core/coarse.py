@@ -1,0 +1,276 @@
+"""The rigid steps' rotations found on a coarse problem: a few hundred clusters instead of every vertex.
+
+A large mesh's as-rigid-as-possible steps each solve the full system, and it takes several of them
+for the rotations to settle. Here the rotations settle on a reduced copy of the same energy first, in
+the manner of FAST (Jacobson et al., "Fast automatic skinning transformations", 2012): the free
+vertices are grouped into clusters of about equal size (cells of a grid, split where the surface
+leaves and re-enters a cell), every cluster has one rotation, and the free positions are restricted
+to a blend of one affine map per cluster, ``p_i = sum_c w_ic A_c [x_i - x_c; 1]`` with smooth
+partition-of-unity weights w (a Gaussian of the distance to the centroids of the vertex's cluster and
+its neighbours). The energy, its right side and its fixed vertices are the full system's, projected
+on that subspace (Galerkin), so a step costs a few products with matrices of the clusters' size.
+
+The full problem then starts from the clusters' rotations, blended to every vertex with the same
+weights: its first step is one solve with them, and a step or two more fit each vertex's own rotation.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .rotations import fit_quaternions, quaternion_product, rotation_matrices
+from .solver import SparseCholesky
+
+#: Clusters of the coarse problem (about; the grid gives a few more or fewer).
+CLUSTERS = 600
+
+#: Power iterations of a cluster's rotation fit, from the last step's.
+POWER_STEPS = 4
+
+#: A cluster under this fraction of the mean size is merged into its neighbour (it would fit a
+#: rotation to too few edges).
+SMALLEST_CLUSTER = 0.3
+
+
+class CoarseRigid:
+    """The reduced as-rigid-as-possible system of one ``arap.RigidRefinement``.
+
+    system_ff: ``(n_f, n_f)`` sparse, the full system over the free vertices; coupling: ``(n_f, n_u)``
+    its part coupling them to the fixed vertices used; energy: the refinement's ``_SpokesAndRims``
+    over the ``n_f + n_u`` used vertices (free first); rest_t: ``(3, n_f + n_u)`` their rest positions;
+    fixed_handle: ``(n_u,)`` int, the handle of each fixed vertex used; n_handles: H;
+    clusters: about how many clusters to make.
+    """
+
+    def __init__(self, system_ff, coupling, energy, rest_t, fixed_handle, n_handles, clusters=CLUSTERS):
+        n_free = system_ff.shape[0]
+        n_used = rest_t.shape[1]
+        start, neighbours = energy.ring
+        ring = sp.csr_matrix((np.ones(len(neighbours)), neighbours, start), shape=(n_used, n_used))
+        free_ring = ring[:n_free][:, :n_free].tocoo()
+        rest_free = rest_t[:, :n_free].T
+        self.labels, spacing = _cluster_labels(rest_free, free_ring.row, free_ring.col, clusters)
+        k = int(self.labels.max()) + 1
+        self.n_clusters = k
+        members = sp.csr_matrix((np.ones(n_free), (np.arange(n_free), self.labels)), shape=(n_free, k))
+        counts = np.asarray(members.sum(axis=0)).ravel()
+        self.centroids = (members.T @ rest_free) / counts[:, None]  # (k, 3)
+        self._members = members
+        self._counts = counts
+        self.weights, self._near, self._pair_of_weight = _blend_weights(
+            rest_free, self.labels, self.centroids, free_ring, spacing
+        )
+        subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
+
+        reduced = (subspace.T @ (system_ff @ subspace)).tocsc()
+        # Clusters that are flat leave the affine map's normal column without energy: a small ridge
+        # keeps the reduced system definite without moving what the positions see.
+        reduced = reduced + 1e-9 * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
+        self.factor = SparseCholesky(reduced)
+        self._fixed_map = (subspace.T @ coupling).tocsr()  # U^T A_fc, (4k, n_u)
+
+        # The right side of the clusters' rows, sum_b U^T H_b O R[a, b], with O the owner of each used
+        # vertex's rotation (its cluster, or its handle for a fixed one): one (4k, 3 (k + H)) matrix.
+        owners = np.concatenate([self.labels, k + np.asarray(fixed_handle, dtype=np.int64)])
+        owner_matrix = sp.csr_matrix((np.ones(n_used), (np.arange(n_used), owners)), shape=(n_used, k + n_handles))
+        right_maps, free_maps, fixed_maps = [], [], []
+        for axis in range(3):
+            right = sp.csr_matrix((energy.right_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
+            right_maps.append(subspace.T @ (right @ owner_matrix))
+            covariance = (
+                members.T
+                @ sp.csr_matrix((energy.covariance_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
+            )
+            covariance = covariance.tocsc()
+            free_maps.append(covariance[:, :n_free] @ subspace)
+            fixed_maps.append(covariance[:, n_free:])
+        self._right_map = sp.hstack(right_maps).tocsr()
+        # The clusters' covariances, rows a k + c: sum over c's rows of A_a, times U (free) or as it is (fixed).
+        self._covariance_free = sp.vstack(free_maps).tocsr()  # (3k, 4k)
+        self._covariance_fixed = sp.vstack(fixed_maps).tocsr()  # (3k, n_u)
+        self.n_free = n_free
+        self.n_handles = n_handles
+        self._near_handle = _handle_weights(rest_free, rest_t[:, n_free:].T, fixed_handle, spacing)
+
+    def cluster_weights(self, vertex_weights):
+        """Return ``(H, k)``: ``(H, n_f)`` weights of the free vertices averaged over each cluster."""
+        return (vertex_weights @ self._members) / self._counts
+
+    def vertex_quaternions(self, cluster_quaternions, handle_quaternions):
+        """Return ``(4, n_f)`` unit quaternions: the ``(4, k)`` clusters' blended with the weights, and
+        near a handle its ``(4, H)`` rotation, so that the rotations turn into the handle's smoothly
+        instead of jumping at its border (which folded the first ring of a turned handle).
+
+        Each quaternion enters on the hemisphere of the vertex's own cluster's, so that q and -q (the
+        same rotation) do not cancel: the sign is one per pair of neighbouring clusters.
+        """
+        near = self._near
+        owner = np.repeat(np.arange(self.n_clusters), np.diff(near.indptr))
+        pair_sign = _hemisphere_signs(cluster_quaternions[:, near.indices], cluster_quaternions[:, owner])
+        local = self.weights
+        signed = sp.csr_matrix(
+            (local.data * pair_sign[self._pair_of_weight], local.indices, local.indptr), shape=local.shape
+        )
+        blended = signed @ cluster_quaternions.T  # (n_f, 4)
+        rows, handles, weights = self._near_handle
+        handle = handle_quaternions[:, handles]
+        signs = _hemisphere_signs(handle, cluster_quaternions[:, self.labels[rows]])
+        blended[rows] += (weights * signs * handle).T
+        blended /= np.sqrt(np.einsum("na,na->n", blended, blended))[:, None]
+        return blended.T
+
+
+class CoarseIterate:
+    """The state of one coarse refinement, taken a step at a time (as ``arap.RigidIterate``).
+
+    coarse: a ``CoarseRigid``; fixed_t: ``(3, n_u)`` the targets of the fixed vertices used;
+    start: ``(4, k)`` unit quaternions the first step takes for the clusters; handles: ``(4, H)`` the
+    handles' rotations, which the fixed vertices keep.
+    """
+
+    def __init__(self, coarse, fixed_t, start, handles):
+        self._coarse = coarse
+        self.quaternions = np.array(start, dtype=np.float64)
+        self._positions = None  # the subspace's coordinates, (4k, 3), after the first step
+        self.retarget(fixed_t, handles)
+        self.steps = 0
+
+    def retarget(self, fixed_t, handles, turn=None):
+        """Move the fixed vertices to ``(3, n_u)`` targets and the handles to ``(4, H)`` rotations.
+
+        turn: optional ``(4, k)`` unit quaternions that turn the clusters' last rotations; the next
+        step then solves with them before fitting again (as the first step does with ``start``).
+        """
+        coarse = self._coarse
+        fixed = np.ascontiguousarray(np.asarray(fixed_t, dtype=np.float64).T)  # (n_u, 3)
+        self._fixed_part = coarse._fixed_map @ fixed  # (4k, 3)
+        self._fixed_covariance = coarse._covariance_fixed @ fixed  # (3k, 3)
+        self.handles = np.asarray(handles, dtype=np.float64)
+        self._handle_rotations = rotation_matrices(self.handles)
+        if turn is not None:
+            self.quaternions = quaternion_product(turn, self.quaternions)
+        self._impose = True
+
+    def vertex_quaternions(self):
+        """Return the ``(4, n_f)`` rotations of the free vertices (``CoarseRigid.vertex_quaternions``)."""
+        return self._coarse.vertex_quaternions(self.quaternions, self.handles)
+
+    def step(self):
+        """Fit the clusters' rotations (the given ones on the first step), then solve for the positions."""
+        coarse = self._coarse
+        if not self._impose:
+            self.quaternions = self._fit()
+        self._impose = False
+        rotations = np.concatenate([rotation_matrices(self.quaternions), self._handle_rotations], axis=2)
+        by_column = rotations.transpose(1, 2, 0).reshape(-1, 3)  # row b (k + H) + c, column a: R_c[a, b]
+        self._positions = coarse.factor.solve(coarse._right_map @ by_column - self._fixed_part)
+        self.steps += 1
+
+    def _fit(self):
+        """Return the ``(4, k)`` quaternions of the rotations best fitting the clusters' covariances."""
+        k = self._coarse.n_clusters
+        stacked = self._coarse._covariance_free @ self._positions + self._fixed_covariance  # row a k + c, column b
+        covariance = np.ascontiguousarray(stacked.reshape(3, k, 3).transpose(0, 2, 1))
+        return fit_quaternions(covariance, self.quaternions, POWER_STEPS)
+
+
+def _hemisphere_signs(quaternions, references):
+    """Return ``(e,)`` +-1: the sign that puts each of ``(4, e)`` quaternions on its reference's side."""
+    return np.where((quaternions * references).sum(axis=0) < 0, -1.0, 1.0)
+
+
+def _affine_subspace(weights, rest, centroids, spacing):
+    """Return U, ``(n, 4k)`` CSR: ``p = U q`` blends one affine map per cluster (rows ``4c..4c+3`` of
+    q) with the ``(n, k)`` weights, each map acting on ``[(x - x_c) / spacing; 1]``."""
+    local = weights.tocoo()
+    offsets = (rest[local.row] - centroids[local.col]) / spacing  # (e, 3)
+    columns = 4 * local.col[:, None] + np.arange(4)[None, :]
+    values = local.data[:, None] * np.hstack([offsets, np.ones((len(offsets), 1))])
+    rows = np.repeat(local.row, 4)
+    return sp.csr_matrix((values.ravel(), (rows, columns.ravel())), shape=(len(rest), 4 * len(centroids)))
+
+
+def _cluster_labels(rest, rows, cols, clusters):
+    """Return ``(n,)`` int cluster labels of ``(n, 3)`` rest positions and the grid spacing used.
+
+    rows, cols: the pairs of neighbouring vertices (both ways). Cells of a grid, split into the
+    connected pieces of the surface within them; too small pieces join the neighbour they share
+    most edges with.
+    """
+    n = len(rest)
+    lowest = rest.min(axis=0)
+    # A surface of area a crosses about a / h^2 cells of side h; the area is estimated from the edges.
+    edge_sq = ((rest[rows] - rest[cols]) ** 2).sum(axis=1)
+    area = n * float(edge_sq.mean()) * 0.5
+    spacing = np.sqrt(area / clusters)
+    for _ in range(3):  # the first guess is adjusted by the count it gives
+        cells = np.floor((rest - lowest) / spacing).astype(np.int64)
+        _, cell = np.unique(cells, axis=0, return_inverse=True)
+        cell = cell.ravel()
+        same = cell[rows] == cell[cols]
+        graph = sp.csr_matrix((np.ones(int(same.sum())), (rows[same], cols[same])), shape=(n, n))
+        count, labels = connected_components(graph, directed=False)
+        if 0.8 * clusters <= count <= 1.25 * clusters:
+            break
+        spacing *= np.sqrt(count / clusters)
+    return _merge_small(labels, rows, cols, SMALLEST_CLUSTER * n / count), spacing
+
+
+def _merge_small(labels, rows, cols, smallest):
+    """Return labels with every cluster under ``smallest`` vertices merged into a larger neighbour."""
+    for _ in range(4):
+        count = int(labels.max()) + 1
+        sizes = np.bincount(labels, minlength=count)
+        small = sizes < smallest
+        if not small.any():
+            break
+        across = labels[rows] != labels[cols]
+        shared = sp.csr_matrix(
+            (np.ones(int(across.sum())), (labels[rows][across], labels[cols][across])), shape=(count, count)
+        )
+        shared = shared @ sp.diags((~small).astype(np.float64))  # only into clusters that stay
+        target = np.asarray(shared.argmax(axis=1)).ravel()
+        has = np.asarray(shared.max(axis=1).todense()).ravel() > 0
+        into = np.arange(count)
+        into[small & has] = target[small & has]
+        labels = np.unique(into[labels], return_inverse=True)[1].ravel()
+    return labels
+
+
+def _blend_weights(rest, labels, centroids, free_ring, spacing):
+    """Return the ``(n, k)`` CSR partition-of-unity weights of the vertices on the clusters, the
+    ``(k, k)`` CSR pattern of neighbouring clusters (each with itself), and for each weight its pair.
+
+    A vertex weighs its own cluster and the clusters next to it (sharing an edge with it) by a
+    Gaussian of its distance to their centroids, so the weights fall off smoothly across a cluster
+    and never reach across a gap of the surface.
+    """
+    n, k = len(rest), len(centroids)
+    across = sp.csr_matrix((np.ones(len(free_ring.row)), (labels[free_ring.row], labels[free_ring.col])), shape=(k, k))
+    near = (across + sp.identity(k)).tocsr()
+    near.sort_indices()
+    counts = np.diff(near.indptr)[labels]
+    rows = np.repeat(np.arange(n), counts)
+    pair = np.arange(len(rows)) + np.repeat(near.indptr[labels] - np.cumsum(counts) + counts, counts)
+    cols = near.indices[pair]
+    distance_sq = ((rest[rows] - centroids[cols]) ** 2).sum(axis=1)
+    values = np.exp(-distance_sq / (2.0 * (0.6 * spacing) ** 2))
+    values /= np.bincount(rows, weights=values, minlength=n)[rows]
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return sp.csr_matrix((values, cols, indptr), shape=(n, k)), near, pair
+
+
+#: How much a handle's rotation weighs at its border against its neighbouring clusters' (which sum to 1).
+HANDLE_WEIGHT = 2.0
+
+
+def _handle_weights(rest_free, rest_fixed, fixed_handle, spacing):
+    """Return the free vertices near a fixed one (rows ``(e,)``), the handle of the nearest fixed vertex
+    ``(e,)`` and its weight ``(e,)``: a Gaussian of the distance, ``HANDLE_WEIGHT`` at the border."""
+    if len(rest_fixed) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    distance, nearest = cKDTree(rest_fixed).query(rest_free, distance_upper_bound=1.5 * spacing)
+    rows = np.flatnonzero(np.isfinite(distance))
+    weights = HANDLE_WEIGHT * np.exp(-(distance[rows] ** 2) / (2.0 * (0.4 * spacing) ** 2))
+    return rows, np.asarray(fixed_handle)[nearest[rows]], weights

@@ -1,0 +1,103 @@
+"""The coarse problem of large meshes: the rotations settle on clusters, then one step of the full problem.
+
+Meshes from ``COARSE_ABOVE`` free vertices on take this path by default; the smaller scenes here
+take it because the threshold is lowered (``coarse_path``).
+"""
+
+import numpy as np
+import pytest
+from helpers_drag import dragged
+
+from benchmarks.cases import rotation_about, tube_scene
+from benchmarks.real_cases import other_real_cases
+from deform_addon.core import Deformer
+from deform_addon.core import deformer as deformer_module
+from deform_addon.core.coarse import CoarseRigid
+from deform_addon.core.quality import measure
+
+SCENES = {case.mesh: case for case in other_real_cases()}
+
+
+@pytest.fixture
+def coarse_path(monkeypatch):
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+
+
+def quality(case, positions):
+    handles, targets = case.all_targets()
+    return measure(case.vertices, positions, case.triangles, handles, targets)
+
+
+def coarse_of(deformer):
+    coarse = deformer._rigid_system("rest").coarse
+    assert isinstance(coarse, CoarseRigid)
+    return coarse
+
+
+def test_the_clusters_cover_the_free_vertices_and_the_weights_are_a_partition_of_unity(coarse_path):
+    case = SCENES["camel head (course), snout pulled"]
+    coarse = coarse_of(Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid"))
+    assert len(coarse.labels) == coarse.n_free
+    sizes = np.bincount(coarse.labels)
+    assert 300 <= coarse.n_clusters <= 900 and sizes.min() >= 2
+    np.testing.assert_allclose(np.asarray(coarse.weights.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    assert (coarse.weights.data > 0).all()
+
+
+def test_a_rigid_motion_of_every_handle_moves_the_mesh_rigidly(coarse_path):
+    case = SCENES["camel head (course), snout pulled"]
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    motion = rotation_about(case.vertices.mean(axis=0), (0.3, 1.0, 0.2), 70.0)
+    motion[:3, 3] += [0.2, -0.1, 0.4]
+    result = deformer.deform(np.repeat(motion[None], case.n_handles, axis=0))
+    expected = case.vertices @ motion[:3, :3].T + motion[:3, 3]
+    np.testing.assert_allclose(result, expected, rtol=0, atol=1e-6 * np.ptp(case.vertices))
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_the_coarse_path_pulls_a_real_mesh_as_well_as_the_full_steps(monkeypatch, name):
+    case = SCENES[name]
+    full = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+    coarse = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    ours, reference = quality(case, coarse.deform(case.pose)), quality(case, full.deform(case.pose))
+    assert ours.largest <= 1.1 * reference.largest
+    assert ours.p99 <= 1.05 * reference.p99
+    assert ours.folded <= reference.folded + 1
+    assert ours.handle_miss <= 1e-12
+
+
+def test_a_large_tube_bent_in_place_does_not_fold_at_the_turned_handle():
+    """47k vertices (the coarse path by default), the top turned 150 degrees in place: the clusters
+    next to the handle turn into its rotation instead of jumping at its border (which folded 24
+    triangles there; the full steps fold 7)."""
+    case = tube_scene("bumpy tube bent 150", "bend", 150, around=192)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    assert deformer._rigid_system("rest").coarse is not None
+    ours = quality(case, deformer.deform(case.pose))
+    assert ours.folded <= 2
+    assert ours.largest <= 1.6
+    assert ours.handle_miss <= 1e-12
+
+
+def test_a_drag_on_the_coarse_path_keeps_up_one_step_a_move(coarse_path):
+    case = SCENES["camel head (course), snout pulled"]
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    for transforms, steps in dragged(deformer, case, 10, every=5):
+        live = measure(case.vertices, steps.result(), case.triangles)
+        full = measure(case.vertices, deformer.deform(transforms), case.triangles)
+        assert live.largest <= 1.1 * full.largest
+        assert live.folded <= full.folded
+    for _ in range(steps.full_steps):
+        steps.step()
+    assert np.abs(steps.result() - deformer.deform(case.pose)).max() <= 1e-2 * np.ptp(case.vertices)
+
+
+def test_the_steps_of_one_pose_on_the_coarse_path_are_the_rigid_result_to_the_last_bit(coarse_path):
+    case = SCENES["camel head (course), snout pulled"]
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    steps = deformer.rigid_steps(case.pose)
+    assert steps.full_steps == deformer_module.FINE_STEPS
+    for _ in range(steps.full_steps):
+        steps.step()
+    np.testing.assert_array_equal(steps.result(), deformer.deform(case.pose))
