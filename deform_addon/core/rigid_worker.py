@@ -4,8 +4,9 @@ they rest.
 A live path (Blender's Live Edit, Follow Empties in the viewport) posts the handles' transforms on
 every tick and takes whatever the worker has finished, without waiting for it:
 
-- a *moving* pose is answered by one as-rigid-as-possible step from the last pose's state
-  (``Deformer.rigid_steps``, retargeted), so the artist sees a Rigid result while dragging;
+- a *moving* pose is answered by as-rigid-as-possible steps from the last pose's state
+  (``Deformer.rigid_steps``, retargeted): one, and more until a newer pose comes, so the artist sees
+  a Rigid result while dragging;
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
   cancels it between two steps.
@@ -92,18 +93,21 @@ class RigidWorker:
                     self._result = result
 
     def _step(self, transforms):
-        """One warm step of the drag towards ``transforms``."""
+        """Warm steps of the drag towards ``transforms``: one, and more until a newer pose is posted
+        (at most as many as the full result takes)."""
         if self._drag is None:
             self._drag = self._deformer.rigid_steps(transforms)
         else:
             self._drag.retarget(transforms)
         self._drag.step()
+        while self._drag.steps_since_retarget < self._drag.full_steps and not self._newer_posted():
+            self._drag.step()
         return RigidResult(transforms, self._drag.result(), final=False)
 
     def _full(self, transforms):
         """The full Rigid result at ``transforms``, or None if a newer pose arrived on the way."""
         steps = self._deformer.rigid_steps(transforms)
-        for _ in range(self._deformer.rigid_iterations):
+        for _ in range(steps.full_steps):
             if self._newer_posted():
                 return None
             steps.step()
