@@ -57,6 +57,7 @@ bench: $(STAMP)
 	$(PY) -m benchmarks.bench_quality --out out/bench
 	$(PY) -m benchmarks.bench_real --out out/bench
 	$(PY) -m benchmarks.bench_live --out out/bench
+	$(PY) -m benchmarks.bench_rigid --out out/bench
 	$(PY) -m benchmarks.bench_vs_laplacian --out out/bench
 	$(PY) -m benchmarks.page --bench out/bench --page docs/benchmarks.md --images docs/images
 

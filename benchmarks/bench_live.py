@@ -11,7 +11,8 @@ until the full Rigid result is shown. Measured:
 - per tick, the main thread's time in ``tick()`` and how late its next wake-up came (the worker's
   sparse solves hold the interpreter lock): the longest of their sums is the longest block;
 - every fifth tick, what the mesh shows against the full Rigid result at the pose it was computed for:
-  the ratio of their largest edge stretch and the folds beyond the full result's;
+  the ratio of their largest edge stretch and the folds beyond the full result's, and how many ticks
+  that pose is behind the tick's (the worker's answer comes a tick or more later);
 - the time from rest to the full result, and, for comparison, one Update (``detail_deform_update``):
   what the main thread spent before this policy, when the rigid result was computed on it.
 
@@ -61,7 +62,7 @@ def drag(case, ticks):
     session.clock = lambda: now[0]
     session.tick()
     binding = ensure_binding(ob)
-    blocks, shown = [], []
+    blocks, shown, lags = [], [], []
     for k in range(1, ticks + 1):
         measure.pose_empties(empties, binds, case.transforms(k / ticks))
         bpy.context.view_layer.update()
@@ -74,7 +75,12 @@ def drag(case, ticks):
         late = max(0.0, time.perf_counter() - slept - TICK_SECONDS)
         blocks.append(ticked + late)
         if k % 5 == 0 and binding.shown is not None:
-            shown.append((np.array(binding.shown[1]), measure.evaluated_positions(ob).astype(np.float64)))
+            shown_transforms = np.array(binding.shown[1])
+            behind = next(
+                (k - j for j in range(k, -1, -1) if np.allclose(case.transforms(j / ticks), shown_transforms)), k
+            )
+            lags.append(behind)
+            shown.append((shown_transforms, measure.evaluated_positions(ob).astype(np.float64)))
     now[0] += live_policy.SETTLE_SECONDS
     rested = time.perf_counter()
     while live_policy.Settling().pending(ob) or binding.shown[2] != "rigid":
@@ -106,6 +112,7 @@ def drag(case, ticks):
         "longest_block_ms": 1e3 * float(max(blocks)),
         "stretch_ratio": float(max(ratios)),
         "extra_folds": int(max(extra_folds)),
+        "lag_ticks": int(max(lags)),
         "to_final_s": to_final,
         "update_s": update_s,
         "final_is_update": exact,
@@ -117,14 +124,15 @@ def markdown(rows, ticks):
         f"A drag of {ticks} ticks, one every {1e3 * TICK_SECONDS:.0f} ms, then rest (the defaults: Auto, Rigid).",
         "",
         "| scene | vertices | main thread per tick, median ms | longest block ms | largest stretch ÷ full result's "
-        "(worst shown) | folds beyond the full result's (worst) | rest to full result s | one Update s "
-        "(the block before) | full result = Update's |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "(worst shown) | folds beyond the full result's (worst) | ticks the shown pose lags (worst) "
+        "| rest to full result s | one Update s | full result = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for row in rows:
         lines.append(
             f"| {row['case']} | {row['vertices']} | {row['tick_ms']:.1f} | {row['longest_block_ms']:.0f} "
-            f"| {row['stretch_ratio']:.2f} | {row['extra_folds']} | {row['to_final_s']:.2f} | {row['update_s']:.2f} "
+            f"| {row['stretch_ratio']:.2f} | {row['extra_folds']} | {row['lag_ticks']} | {row['to_final_s']:.2f} "
+            f"| {row['update_s']:.2f} "
             f"| {'yes' if row['final_is_update'] else 'no'} |"
         )
     return "\n".join(lines)
@@ -136,13 +144,7 @@ def main(argv=None):
     parser.add_argument("--ticks", type=int, default=30)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    machine = measure.start_blender()
-    started = time.perf_counter()
-    rows = []
-    for case in scenes():
-        row = drag(case, args.ticks)
-        rows.append(row)
-        print(row, flush=True)
+    machine, started, rows = measure.rows_in_blender(scenes(), lambda case: drag(case, args.ticks))
     sections = [markdown(rows, args.ticks)]
     report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, {"live": rows})
 

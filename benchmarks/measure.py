@@ -343,6 +343,20 @@ def laplacian_child(token, n_handles, iterations, moves):
     print("RESULT " + json.dumps(result.as_row()), flush=True)
 
 
+def rows_in_blender(items, measure_one):
+    """Start Blender (``start_blender``), then measure each item, printing its row as it comes.
+
+    Returns ``(machine description, time.perf_counter() at the start, rows)``.
+    """
+    machine = start_blender()
+    started = time.perf_counter()
+    rows = []
+    for item in items:
+        rows.append(measure_one(item))
+        print(rows[-1], flush=True)
+    return machine, started, rows
+
+
 def start_blender():
     """Import bpy, enable the extension, start from an empty scene; return the machine's description."""
     from . import report

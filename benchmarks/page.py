@@ -3,9 +3,10 @@
 Run: ``.venv/bin/python -m benchmarks.page [--bench out/bench] [--page docs/benchmarks.md]
 [--images docs/images]``; ``make bench`` runs it last.
 
-The page holds, in this order, the outputs of ``make bench``'s four measuring steps as they wrote them (each
+The page holds, in this order, the outputs of ``make bench``'s five measuring steps as they wrote them (each
 with its own machine line and date): ``quality.md`` (``bench_quality``), ``real.md`` (``bench_real``),
-``live.md`` (``bench_live``: a drag through Live Edit) and ``table.md`` (``bench_vs_laplacian``: the
+``live.md`` (``bench_live``: a drag through Live Edit), ``rigid.md`` (``bench_rigid``: the defaults on
+large meshes) and ``table.md`` (``bench_vs_laplacian``: the
 speed tables). Their headings move down two levels
 under one section each; the pictures they show (the ones they link, and the sheets ``bench_quality``
 and ``bench_real`` write beside them) are copied into ``--images`` and linked from there. An output
@@ -89,6 +90,15 @@ SECTIONS = (
         "against the full Rigid result at the same pose, and how long the full result takes once the "
         "handles rest, beside one Update: what the main thread spent on it before.",
         tables=("the drag table",),
+    ),
+    Section(
+        "rigid.md",
+        "The defaults on large meshes",
+        "benchmarks.bench_rigid",
+        "Bind, one Update and playback with Follow Empties (keyframed Empties, a frame_set loop: every frame "
+        "the converged result, as in a render) with the defaults (Auto, Rigid) on bumpy grids of 160k and 1M "
+        "vertices, through the operators.",
+        tables=("the large-mesh table",),
     ),
     Section(
         "table.md",

@@ -21,6 +21,7 @@ Machine: a test machine; Python 3.11.7, bpy 5.0.1.
 """
 REAL = "# Real meshes pulled and turned (2026-12-17 04:51 UTC, 121 s)\n\nMachine: a test machine.\n\n| knight | 1.1 |\n"
 LIVE = "# Live Edit with Rigid rotations (2026-12-17 05:40 UTC, 60 s)\n\nMachine: a test machine.\n\n| knight | 1.3 |\n"
+RIGID = "# The defaults on large meshes (2026-12-17 07:40 UTC, 300 s)\n\nMachine: a test machine.\n\n| 1M | 0.9 |\n"
 SPEED = "# Detail Deform against Laplacian Deform\n\nDate: 2026-12-17.\n\n| 10k | 2 |\n\n![move time](move_time.png)\n"
 
 
@@ -46,7 +47,7 @@ def assemble(tmp_path, outputs):
 
 def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(tmp_path):
     text, copied, missing, docs = assemble(
-        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "table.md": SPEED}
+        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "rigid.md": RIGID, "table.md": SPEED}
     )
     assert text.splitlines()[0] == page.OPENING
     assert "do not edit this page by hand" in page.OPENING
@@ -57,7 +58,8 @@ def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(
     assert "### Quality at large motions (2026-12-17 04:53 UTC, 75 s)" in text
     assert "#### Speed of the quality modes" in text
     assert "| bar | 1.10 / 1.09 / 0.90, 0 |" in text and "| knight | 1.1 |" in text and "Date: 2026-12-17." in text
-    assert text.count("Machine: a test machine") == 3 and "| knight | 1.3 |" in text
+    assert text.count("Machine: a test machine") == 4 and "| knight | 1.3 |" in text and "| 1M | 0.9 |" in text
+    assert text.index("## Live Edit") < text.index("## The defaults on large meshes") < text.index("## Speed against")
     # the linked plot and the sheets written beside the outputs are copied and linked from docs/images
     assert "![move time](images/move_time.png)" in text
     assert "![bumpy tube bent 90](images/large_motion_bumpy_tube_bent_90.png)" in text
@@ -69,7 +71,8 @@ def test_the_page_holds_every_output_with_its_machine_and_date_and_its_pictures(
 
 
 def test_a_missing_output_is_named_with_the_command_that_writes_it(tmp_path):
-    text, copied, missing, _docs = assemble(tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE})
+    outputs = {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "rigid.md": RIGID}
+    text, copied, missing, _docs = assemble(tmp_path, outputs)
     assert missing == ["table.md"]
     assert "**Missing from this page:** the speed tables against Laplacian Deform" in text
     assert "`python -m benchmarks.bench_vs_laplacian --out out/bench`" in text
@@ -79,7 +82,14 @@ def test_a_missing_output_is_named_with_the_command_that_writes_it(tmp_path):
 
 def test_a_linked_picture_that_is_missing_is_said_not_linked(tmp_path):
     text, _copied, _missing, _docs = assemble(
-        tmp_path, {"quality.md": QUALITY, "real.md": REAL, "live.md": LIVE, "table.md": SPEED + "\n![gone](gone.png)\n"}
+        tmp_path,
+        {
+            "quality.md": QUALITY,
+            "real.md": REAL,
+            "live.md": LIVE,
+            "rigid.md": RIGID,
+            "table.md": SPEED + "\n![gone](gone.png)\n",
+        },
     )
     assert "(picture `gone.png` missing)" in text and "images/gone.png" not in text
 

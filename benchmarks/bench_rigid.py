@@ -1,0 +1,114 @@
+"""The defaults (Rigid) on large meshes: bind, one Update, and playback with Follow Empties.
+
+Run: ``.venv/bin/python -m benchmarks.bench_rigid [--out out/bench] [--sizes 160000 1000000]``.
+
+For each bumpy grid (2 handles: a held strip and a strip lifted and tilted, as in the speed rows of
+``bench_quality``), in one bpy process with the defaults (Auto detail size, Rigid), through the
+operators: the Bind; ``detail_deform_update`` at the full pose (median of 5); then Follow Empties
+switched on and the Empty keyframed from rest to the pose over 24 frames, played by a
+``scene.frame_set`` loop (each frame is the converged result, written on the spot, as during a
+render): the median frame time and the frames a second it gives.
+
+Outputs in ``--out``: ``rigid.md`` and ``rigid.json``.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import measure, report
+from .cases import Case
+from .meshes import bumpy_grid, lift_transforms, strip_handles
+
+FRAMES = 24
+
+
+def grid_case(size):
+    vertices, triangles = bumpy_grid(size)
+    return Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
+
+
+def budget(case, frames):
+    """Bind, Update and play one grid with the defaults; return its row."""
+    bpy = measure.bpy
+    ob, empties, binds = measure.rigged_object(case, f"rigid {case.n_vertices}")
+    for h in range(case.n_handles):
+        item = ob.detail_deform.handles.add()
+        item.vertex_group, item.empty = f"handle {h}", empties[h]
+    started = time.perf_counter()
+    measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
+    bind_s = time.perf_counter() - started
+    measure.pose_empties(empties, binds, case.pose)
+    bpy.context.view_layer.update()
+    updates = []
+    for _ in range(5):
+        started = time.perf_counter()
+        measure.run_operator(bpy.ops.object.detail_deform_update, ob)
+        updates.append(time.perf_counter() - started)
+    moving = [empty for empty in empties if empty is not None]
+    scene = bpy.context.scene
+    for frame, fraction in ((1, 0.0), (frames, 1.0)):
+        measure.pose_empties(empties, binds, case.transforms(fraction))
+        for empty in moving:
+            empty.keyframe_insert("location", frame=frame)
+            empty.keyframe_insert("rotation_euler", frame=frame)
+    scene.frame_set(1)
+    ob.detail_deform.follow_empties = True
+    frame_times = []
+    for frame in range(2, frames + 1):
+        started = time.perf_counter()
+        scene.frame_set(frame)
+        frame_times.append(time.perf_counter() - started)
+    last = measure.evaluated_positions(ob).astype(np.float64)
+    measure.run_operator(bpy.ops.object.detail_deform_update, ob)
+    played_is_update = bool(np.array_equal(last, measure.evaluated_positions(ob)))
+    ob.detail_deform.follow_empties = False
+    for empty in moving:
+        empty.animation_data_clear()
+    measure.run_operator(bpy.ops.object.detail_deform_unbind, ob)
+    measure.remove_objects([ob, *empties])
+    frame_s = float(np.median(frame_times))
+    return {
+        "case": case.mesh,
+        "vertices": case.n_vertices,
+        "bind_s": bind_s,
+        "update_ms": 1e3 * float(np.median(updates)),
+        "frame_ms": 1e3 * frame_s,
+        "fps": 1.0 / frame_s,
+        "played_is_update": played_is_update,
+    }
+
+
+def markdown(rows, frames):
+    lines = [
+        f"Bumpy grids, 2 handles, the defaults (Auto, Rigid), through the operators; playback: {frames} "
+        "keyframed frames with Follow Empties, a `frame_set` loop.",
+        "",
+        "| case | vertices | bind s | Update ms (median of 5) | playback: ms a frame (median) | frames a second "
+        "| last frame = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['case']} | {row['vertices']} | {row['bind_s']:.1f} | {row['update_ms']:.0f} "
+            f"| {row['frame_ms']:.0f} | {row['fps']:.1f} | {'yes' if row['played_is_update'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser.add_argument("--sizes", type=int, nargs="+", default=[160_000, 1_000_000])
+    parser.add_argument("--frames", type=int, default=FRAMES)
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    machine, started, rows = measure.rows_in_blender(args.sizes, lambda size: budget(grid_case(size), args.frames))
+    sections = [markdown(rows, args.frames)]
+    report.write_outputs(args.out, "rigid", "The defaults on large meshes", started, machine, sections, {"rigid": rows})
+
+
+if __name__ == "__main__":
+    main()
