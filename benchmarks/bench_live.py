@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python -m benchmarks.bench_live [--out out/bench] [--ticks 30]``.
 
-For each scene (real meshes of ``real_cases``, tubes bent and twisted, a bumpy grid of 160k vertices),
+For each scene (real meshes of ``real_cases``, tubes bent and twisted, bumpy grids of 160k and 1M vertices),
 in one bpy process with the defaults (Auto detail size, Rigid): bind through the operator, start a
 ``LiveSession``, then drag the Empties along the scene's pose in ``--ticks`` ticks, one every 1/30 s
 (the worker computes between ticks, as it does between a modal's timer events), and let them rest
@@ -39,10 +39,14 @@ def scenes():
     """Return the drag's scenes: real meshes, two large motions of tubes and a 160k bumpy grid."""
     real = {case.mesh: case for case in real_cases()}
     tubes = {case.mesh: case for case in quality_cases()}
-    grid_vertices, grid_triangles = bumpy_grid(160_000)
-    grid = Case("bumpy grid 160k", grid_vertices, grid_triangles, strip_handles(grid_vertices, 2), lift_transforms(2))
+    grids = []
+    for size in (160_000, 1_000_000):
+        vertices, triangles = bumpy_grid(size)
+        grids.append(
+            Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
+        )
     names = ["knight (libigl tutorial 405)", "armadillo, hand pulled up", "armadillo, hand turned 90"]
-    return [real[name] for name in names] + [tubes["bumpy tube bent 150"], tubes["bumpy tube twisted 180"], grid]
+    return [real[name] for name in names] + [tubes["bumpy tube bent 150"], tubes["bumpy tube twisted 180"], *grids]
 
 
 def drag(case, ticks):

@@ -206,8 +206,8 @@ def _cluster_labels(rest, rows, cols, clusters):
     spacing = np.sqrt(area / clusters)
     for _ in range(3):  # the first guess is adjusted by the count it gives
         cells = np.floor((rest - lowest) / spacing).astype(np.int64)
-        _, cell = np.unique(cells, axis=0, return_inverse=True)
-        cell = cell.ravel()
+        span = cells.max(axis=0) + 1
+        cell = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # one number per cell
         same = cell[rows] == cell[cols]
         graph = sp.csr_matrix((np.ones(int(same.sum())), (rows[same], cols[same])), shape=(n, n))
         count, labels = connected_components(graph, directed=False)
