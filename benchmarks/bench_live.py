@@ -80,10 +80,9 @@ def drag(case, ticks):
         blocks.append(ticked + late)
         if k % 5 == 0 and binding.shown is not None:
             shown_transforms = np.array(binding.shown[1])
-            behind = next(
-                (k - j for j in range(k, -1, -1) if np.allclose(case.transforms(j / ticks), shown_transforms)), k
-            )
-            lags.append(behind)
+            # the tick whose pose is nearest the shown one (Blender's float32 matrices round them)
+            distances = [np.abs(case.transforms(j / ticks) - shown_transforms).max() for j in range(k + 1)]
+            lags.append(k - int(np.argmin(distances)))
             shown.append((shown_transforms, measure.evaluated_positions(ob).astype(np.float64)))
     now[0] += live_policy.SETTLE_SECONDS
     rested = time.perf_counter()

@@ -6,7 +6,8 @@ every tick and takes whatever the worker has finished, without waiting for it:
 
 - a *moving* pose is answered by as-rigid-as-possible steps from the last pose's state
   (``Deformer.rigid_steps``, retargeted): one, and more until a newer pose comes, so the artist sees
-  a Rigid result while dragging;
+  a Rigid result while dragging; on a small mesh, where the full result takes a tick or less, by the
+  full result itself;
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
   cancels it between two steps.
@@ -17,9 +18,14 @@ caller's thread can still wait for up to one solve at a time.
 """
 
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
+
+#: A moving pose is answered by the full result itself (a twist dragged fast then never folds more
+#: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
+FULL_PER_MOVE_SECONDS = 0.025
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,7 @@ class RigidWorker:
         self._result = None  # the newest finished RigidResult not yet taken
         self._thread = None
         self._drag = None  # the RigidSteps a drag continues from, on the worker thread only
+        self._step_seconds = self._full_steps = None  # how long a drag's warm step took, and of how many
         self.error = None  # what the last computation raised, if it failed
 
     def post(self, transforms, final=False):
@@ -93,13 +100,21 @@ class RigidWorker:
                     self._result = result
 
     def _step(self, transforms):
-        """Warm steps of the drag towards ``transforms``: one, and more until a newer pose is posted
-        (at most as many as the full result takes)."""
+        """The drag's answer at ``transforms``: the full result itself where it takes at most
+        ``FULL_PER_MOVE_SECONDS``, else warm steps: one, and more until a newer pose is posted (at
+        most as many as the full result takes)."""
+        if self._step_seconds is not None and self._step_seconds * self._full_steps <= FULL_PER_MOVE_SECONDS:
+            full = self._full(transforms)
+            if full is not None:
+                self._drag = None  # a later warm step starts afresh
+                return RigidResult(transforms, full.positions, final=False)
+        started = time.perf_counter()
         if self._drag is None:
             self._drag = self._deformer.rigid_steps(transforms)
         else:
             self._drag.retarget(transforms)
         self._drag.step()
+        self._step_seconds, self._full_steps = time.perf_counter() - started, self._drag.full_steps
         while self._drag.steps_since_retarget < self._drag.full_steps and not self._newer_posted():
             self._drag.step()
         return RigidResult(transforms, self._drag.result(), final=False)

@@ -1,9 +1,11 @@
 """The rigid worker: warm steps while a drag posts poses, the exact full result once they rest."""
 
 import numpy as np
+import pytest
 
+from benchmarks.cases import tube_scene
 from benchmarks.real_cases import other_real_cases
-from deform_addon.core import Deformer
+from deform_addon.core import Deformer, rigid_worker
 from deform_addon.core.rigid_worker import RigidWorker
 from deform_addon.core.smooth_rest import default_detail_size
 
@@ -39,3 +41,19 @@ def test_a_moving_pose_gets_a_warm_step_that_lands_the_handles():
     np.testing.assert_allclose(result.positions[handles], case.targets(transforms, 1), atol=1e-12)
     linear = deformer.deform(transforms, rotations="linear")
     assert not np.allclose(result.positions, linear, atol=1e-6)  # a rigid step, not the linear preview
+
+
+@pytest.mark.parametrize("full_per_move", [True, False])
+def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch, full_per_move):
+    """A twist dragged fast: where the full result is cheap, each moving pose gets it (never the folds
+    of warm steps behind a fast twist), else warm steps."""
+    monkeypatch.setattr(rigid_worker, "FULL_PER_MOVE_SECONDS", 60.0 if full_per_move else 0.0)
+    case = tube_scene("twisted 180", "twist", 180, radius=0.5, length=4.0, around=24)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    worker = RigidWorker(deformer)
+    for k in (1, 2):  # the first move times a warm step, the second is answered by what it allows
+        worker.post(case.transforms(k / 2))
+        assert worker.wait(timeout=60)
+    result = worker.take()
+    assert not result.final
+    assert np.array_equal(result.positions, deformer.deform(case.pose)) == full_per_move
