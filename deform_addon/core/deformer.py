@@ -330,19 +330,22 @@ class Deformer:
         """
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
-        start_free, start_fixed = self._blended_rotations(transforms)
-        coarse = None
-        if system.coarse is not None:
-            coarse = CoarseIterate(
-                system.coarse,
-                fixed_t[:, system.fixed_used],
-                blended_rotations(transforms, system.coarse.cluster_weights(self._phi_t[3::4])),
-                self._handle_rotations(transforms),
-            )
-            for _ in range(COARSE_STEPS):
-                coarse.step()
-            start_free = coarse.vertex_quaternions()
-        return RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed), coarse
+        handles = self._handle_rotations(transforms)
+        start_fixed = handles[:, self.handle_ids[self._constrained]]  # each handle vertex its own handle's
+        if system.coarse is None:
+            start_free = blended_rotations(transforms, self._phi_t[3::4])
+            return RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed), None
+        coarse = CoarseIterate(
+            system.coarse,
+            fixed_t[:, system.fixed_used],
+            blended_rotations(transforms, system.coarse.cluster_weights(self._phi_t[3::4])),
+            handles,
+        )
+        for _ in range(COARSE_STEPS):
+            coarse.step()
+        return RigidIterate(
+            system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed
+        ), coarse
 
     def _full_steps(self, surface):
         """Return how many steps of the full problem a rigid move of ``surface`` takes."""
@@ -355,11 +358,10 @@ class Deformer:
 
     def _blended_rotations(self, transforms):
         """Return the ``(4, n_f)`` and ``(4, n_c)`` quaternions of the handles' rotations blended with
-        the basis's weights at the free vertices, and each handle vertex's own handle's."""
-        weights = self._phi_t[3::4]  # (H, n_f); each column sums to 1
-        own_handle = np.zeros((self.n_handles, len(self._constrained)))
-        own_handle[self.handle_ids[self._constrained], np.arange(len(self._constrained))] = 1.0
-        return blended_rotations(transforms, weights), blended_rotations(transforms, own_handle)
+        the basis's weights at the free vertices (each column of those weights sums to 1), and each
+        handle vertex's own handle's."""
+        own = self._handle_rotations(transforms)[:, self.handle_ids[self._constrained]]
+        return blended_rotations(transforms, self._phi_t[3::4]), own
 
     def _factor_rigid(self, matrix):
         """Return the factor of the rigid steps' ``(n_f, n_f)`` system: the bind's factor refactored
@@ -441,12 +443,14 @@ class Deformer:
             return _copy_into(self._rest, out)
         with self._lock:
             smooth_work, result_work = self._smooth_work, self._result_work
-            smooth_free = self._smooth_into(T, smooth_work)
             if rotations == "rigid" and len(self._free):
-                result_work[:, self._handle_columns] = smooth_work[:, self._handle_columns]
-                result_work[:, : len(self._free)] = smooth_free  # the start (what 0 steps give)
+                if self._full_steps("rest") == 0:
+                    result_work[:, : len(self._free)] = self._smooth_into(T, smooth_work)  # what 0 steps give
+                # (else the first step is solved from given rotations: the start positions do not matter)
+                self._handle_targets_into(T, result_work)
                 self._refine_rigidly(result_work, "rest", T)
                 return self._gather(result_work, out)
+            self._smooth_into(T, smooth_work)
             rows = out if _decodes_into(out) else np.empty((len(self._rest), 3))
             self._details.decode_into(rows, smooth_work)  # straight into the rows: no gather afterwards
             rows[self._handle_vertices] = smooth_work[:, self._handle_columns].T
@@ -509,7 +513,8 @@ class RigidSteps:
     def __init__(self, deformer, transforms):
         self._deformer = deformer
         self.transforms = check_transforms(transforms, deformer.n_handles)
-        self._iterate = self._coarse = self._blended = None
+        self._iterate = self._coarse = None
+        self._blended = None  # the blended rotations retargets turn from: (free, fixed), or the clusters'
         self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
         self.steps_since_retarget = 0
         with deformer._lock:
@@ -518,10 +523,11 @@ class RigidSteps:
             deformer._smooth_into(self.transforms, self._work)  # the linear B' as the start
             if len(deformer._free):
                 self._iterate, self._coarse = deformer._start_rigid(self._work, "rest", self.transforms)
-                self._blended = deformer._blended_rotations(self.transforms)
-                if self._coarse is not None:
+                if self._coarse is None:
+                    self._blended = deformer._blended_rotations(self.transforms)
+                else:
                     self._cluster_weights = self._iterate.system.coarse.cluster_weights(deformer._phi_t[3::4])
-                    self._blended_clusters = blended_rotations(self.transforms, self._cluster_weights)
+                    self._blended = blended_rotations(self.transforms, self._cluster_weights)
         #: How many steps from the start make the full result (``Deformer.deform``'s).
         self.full_steps = deformer._full_steps("rest") if len(deformer._free) else 0
 
@@ -551,7 +557,7 @@ class RigidSteps:
                     self._iterate.free_positions,
                     self._work[:, deformer._constrained_columns],
                     self._coarse.vertex_quaternions(),
-                    self._blended[1],
+                    self._coarse.handles[:, deformer.handle_ids[deformer._constrained]],
                 )
                 self._restart = False
             self._iterate.step()
@@ -571,27 +577,25 @@ class RigidSteps:
         transforms = check_transforms(transforms, deformer.n_handles)
         with deformer._lock:
             deformer._handle_targets_into(transforms, self._work)
-            if self._iterate is not None:
+            fixed_t = self._work[:, deformer._constrained_columns]
+            if self._coarse is not None:  # the clusters' rotations turn; the next step restarts from them
+                old_clusters, self._blended = self._blended, blended_rotations(transforms, self._cluster_weights)
+                self._coarse.retarget(
+                    fixed_t[:, self._iterate.system.fixed_used],
+                    deformer._handle_rotations(transforms),
+                    turn=quaternion_product(self._blended, _conjugate(old_clusters)),
+                )
+                self._restart = True
+            elif self._iterate is not None:
                 old_free, old_fixed = self._blended
                 self._blended = deformer._blended_rotations(transforms)
                 turns = [
                     quaternion_product(new, _conjugate(old))
                     for new, old in zip(self._blended, (old_free, old_fixed), strict=True)
                 ]
-                fixed_t = self._work[:, deformer._constrained_columns]
-                if self._coarse is not None:
-                    old_clusters = self._blended_clusters
-                    self._blended_clusters = blended_rotations(transforms, self._cluster_weights)
-                    self._coarse.retarget(
-                        fixed_t[:, self._iterate.system.fixed_used],
-                        deformer._handle_rotations(transforms),
-                        turn=quaternion_product(self._blended_clusters, _conjugate(old_clusters)),
-                    )
-                    self._restart = True
-                else:
-                    # B' is linear in the transforms, so its change is one product with their change.
-                    shift = np.matmul(stacked_transforms(transforms - self.transforms).T, deformer._phi_t)
-                    self._iterate.retarget(fixed_t, *turns, shift=shift)
+                # B' is linear in the transforms, so its change is one product with their change.
+                shift = np.matmul(stacked_transforms(transforms - self.transforms).T, deformer._phi_t)
+                self._iterate.retarget(fixed_t, *turns, shift=shift)
         self.transforms = transforms
         self.steps_since_retarget = 0
 

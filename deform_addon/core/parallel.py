@@ -5,7 +5,9 @@ several cores at once.
 """
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -13,6 +15,7 @@ import numpy as np
 VERTICES_PER_THREAD = 15_000
 
 _pool = []
+_this_thread = threading.local()
 
 
 def _threads():
@@ -33,11 +36,27 @@ def piece_bounds(count, most=None):
     return np.linspace(0, count, pieces + 1).astype(int)
 
 
+@contextmanager
+def on_one_core():
+    """Within it, this thread's passes run their pieces one after the other, on this thread: a worker
+    computing beside Blender leaves the other core to Blender's main thread."""
+    _this_thread.one_core = True
+    try:
+        yield
+    finally:
+        _this_thread.one_core = False
+
+
 def run_together(calls):
-    """Run every call of ``calls`` (callables without arguments): the first here, the rest on workers.
+    """Run every call of ``calls`` (callables without arguments): the first here, the rest on workers
+    (or all here, one after the other, inside ``on_one_core``).
 
     Returns once all have finished; an exception in any of them is raised here.
     """
+    if getattr(_this_thread, "one_core", False):
+        for call in calls:
+            call()
+        return
     first, *others = calls
     jobs = [_threads().submit(call) for call in others]
     try:

@@ -13,7 +13,8 @@ every tick and takes whatever the worker has finished, without waiting for it:
   cancels it between two steps.
 
 The work runs on a thread of its own, started when a pose is posted and ended when nothing is left
-to do. The core's compiled loops release the interpreter lock; the sparse solves do not, so the
+to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
+loops release the interpreter lock; the sparse solves do not, so the
 caller's thread can still wait for up to one solve at a time.
 """
 
@@ -22,6 +23,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from .parallel import on_one_core
 
 #: A moving pose is answered by the full result itself (a twist dragged fast then never folds more
 #: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
@@ -91,7 +94,8 @@ class RigidWorker:
                     return
                 (transforms, final), self._request = self._request, None
             try:
-                result = self._full(transforms) if final else self._step(transforms)
+                with on_one_core():  # the other core stays Blender's
+                    result = self._full(transforms) if final else self._step(transforms)
             except Exception as error:  # a live path must never lose its worker to one bad pose
                 self.error = error
                 result = None
