@@ -58,8 +58,13 @@ class Settling:
             worker.error = None
             return update(ob, depsgraph=depsgraph)
         result = worker.take()  # what finished before this tick: a pose posted now is answered at a later one
+        wrote_linear = False
         if moved:
             self.moved_at = now
+            if result is None and (binding.shown is None or binding.shown[2] not in (PREVIEW, "linear")):
+                # the linear result until the first warm step is up, written before the worker is
+                # posted to: its first step holds the deformer for a while
+                wrote_linear = update(ob, depsgraph=depsgraph, rotations="linear")
             worker.post(transforms)
             binding.posted = transforms
             binding.final_posted = False
@@ -70,9 +75,7 @@ class Settling:
         if result is not None and (result.final or not resting):
             show_result(ob, result.transforms, result.positions, "rigid" if result.final else PREVIEW)
             return True
-        if moved and (binding.shown is None or binding.shown[2] not in (PREVIEW, "linear")):
-            return update(ob, depsgraph=depsgraph, rotations="linear")  # until the first warm step is up
-        return False
+        return wrote_linear
 
     def pending(self, ob):
         """Return True while ob still waits for its worker's full result (a timer should look again)."""

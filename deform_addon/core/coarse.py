@@ -20,7 +20,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
-from .solver import SparseCholesky
+from .solver import BACKENDS, SparseCholesky
 
 #: Clusters of the coarse problem (about; the grid gives a few more or fewer).
 CLUSTERS = 600
@@ -67,7 +67,8 @@ class CoarseRigid:
         # Clusters that are flat leave the affine map's normal column without energy: a small ridge
         # keeps the reduced system definite without moving what the positions see.
         reduced = reduced + 1e-9 * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
-        self.factor = SparseCholesky(reduced)
+        # cholespy's solve of a few columns costs far less than cvxopt's column by column here
+        self.factor = SparseCholesky(reduced, "cholespy" if "cholespy" in BACKENDS else None)
         self._fixed_map = (subspace.T @ coupling).tocsr()  # U^T A_fc, (4k, n_u)
 
         # The right side of the clusters' rows, sum_b U^T H_b O R[a, b], with O the owner of each used

@@ -83,7 +83,8 @@ class Deformer:
     progress: optional callable taking the fraction of the bind done, in [0, 1];
     n_handles: H, by default the largest id plus one (more, where the last handles may have no vertex).
     Everything runs in double precision (a float32 move was no faster, and lost the frames of thin
-    parts of B). A move reuses the deformer's work arrays: calls from several threads take turns.
+    parts of B). A move reuses the deformer's work arrays: calls from several threads take turns
+    (and a ``RigidSteps`` takes turns with the rigid moves only).
 
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
@@ -104,7 +105,10 @@ class Deformer:
         n_handles=None,
     ):
         started = time.perf_counter()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the work arrays of a move
+        #: The rigid systems: built on first use, and their factors' solves are not thread-safe. A live
+        #: path's ``RigidSteps`` takes only this one, so a linear move never waits for its steps.
+        self._rigid_lock = threading.Lock()
         self.detail_size = _checked_detail_size(detail_size)
         self.rotations = _checked_rotations(rotations)
         self.rigid_iterations = int(rigid_iterations)
@@ -156,7 +160,7 @@ class Deformer:
         The mesh matrices are kept; this is what to call when handle membership changes. A move
         in another thread waits for it.
         """
-        with self._lock:
+        with self._lock, self._rigid_lock:
             self._rebind(handle_ids, progress, n_handles)
 
     def _system(self, free_c):
@@ -251,6 +255,7 @@ class Deformer:
         others[free] = others[handle_vertices] = False
         self._kept_at_rest = np.flatnonzero(others)
         order = np.concatenate([free, handle_vertices, self._kept_at_rest])
+        self._order = order  # the vertex of each column
         self._column_of = np.empty(n, dtype=np.intp)
         self._column_of[order] = np.arange(n)
         self._handle_columns = slice(len(free), len(free) + len(handle_vertices))
@@ -422,7 +427,8 @@ class Deformer:
         with self._lock:
             self._smooth_into(T, self._smooth_work)
             if rotations == "rigid" and len(self._free):
-                self._refine_rigidly(self._smooth_work, "smooth", T)
+                with self._rigid_lock:
+                    self._refine_rigidly(self._smooth_work, "smooth", T)
             smooth = self._gather(self._smooth_work)
         smooth.flags.writeable = False
         return smooth
@@ -444,11 +450,12 @@ class Deformer:
         with self._lock:
             smooth_work, result_work = self._smooth_work, self._result_work
             if rotations == "rigid" and len(self._free):
-                if self._full_steps("rest") == 0:
-                    result_work[:, : len(self._free)] = self._smooth_into(T, smooth_work)  # what 0 steps give
-                # (else the first step is solved from given rotations: the start positions do not matter)
-                self._handle_targets_into(T, result_work)
-                self._refine_rigidly(result_work, "rest", T)
+                with self._rigid_lock:
+                    if self._full_steps("rest") == 0:
+                        result_work[:, : len(self._free)] = self._smooth_into(T, smooth_work)  # what 0 steps give
+                    # (else the first step is solved from given rotations: the start positions do not matter)
+                    self._handle_targets_into(T, result_work)
+                    self._refine_rigidly(result_work, "rest", T)
                 return self._gather(result_work, out)
             self._smooth_into(T, smooth_work)
             rows = out if _decodes_into(out) else np.empty((len(self._rest), 3))
@@ -517,9 +524,8 @@ class RigidSteps:
         self._blended = None  # the blended rotations retargets turn from: (free, fixed), or the clusters'
         self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
         self.steps_since_retarget = 0
-        with deformer._lock:
-            self._work = np.empty_like(deformer._result_work)
-            self._work[...] = deformer._result_work  # the vertices kept at rest
+        with deformer._rigid_lock:
+            self._work = deformer._rest_t[:, deformer._order]  # by column; the vertices kept at rest stay
             deformer._smooth_into(self.transforms, self._work)  # the linear B' as the start
             if len(deformer._free):
                 self._iterate, self._coarse = deformer._start_rigid(self._work, "rest", self.transforms)
@@ -547,7 +553,7 @@ class RigidSteps:
         if self._iterate is None:
             return
         deformer = self._deformer
-        with deformer._lock:
+        with deformer._rigid_lock:
             if self._restart:
                 for _ in range(DRAG_COARSE_STEPS):
                     self._coarse.step()
@@ -575,7 +581,7 @@ class RigidSteps:
         """
         deformer = self._deformer
         transforms = check_transforms(transforms, deformer.n_handles)
-        with deformer._lock:
+        with deformer._rigid_lock:
             deformer._handle_targets_into(transforms, self._work)
             fixed_t = self._work[:, deformer._constrained_columns]
             if self._coarse is not None:  # the clusters' rotations turn; the next step restarts from them
@@ -603,7 +609,7 @@ class RigidSteps:
         """Return the ``(n, 3)`` positions after the steps so far (into ``out``, as ``Deformer.deform``)."""
         deformer = self._deformer
         check_out(out, deformer.n_vertices)
-        with deformer._lock:
+        with deformer._rigid_lock:
             if self._iterate is not None:
                 self._work[:, : len(deformer._free)] = self._iterate.free_positions
             return deformer._gather(self._work, out)

@@ -28,7 +28,7 @@ from .parallel import on_one_core
 
 #: A moving pose is answered by the full result itself (a twist dragged fast then never folds more
 #: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
-FULL_PER_MOVE_SECONDS = 0.025
+FULL_PER_MOVE_SECONDS = 0.05
 
 
 @dataclass(frozen=True)
