@@ -6,7 +6,8 @@ For each scene (real meshes of ``real_cases``, tubes bent and twisted, bumpy gri
 in one bpy process with the defaults (Auto detail size, Rigid): bind through the operator, start a
 ``LiveSession``, then drag the Empties along the scene's pose in ``--ticks`` ticks, one every 1/30 s
 (the worker computes between ticks, as it does between a modal's timer events), and let them rest
-until the full Rigid result is shown. Measured:
+until the full Rigid result is shown. A short drag of the first scene comes first, unmeasured: the
+session's first drag loads the compiled loops. Measured:
 
 - per tick, the main thread's time in ``tick()`` and how late its next wake-up came (the worker's
   sparse solves hold the interpreter lock): the longest of their sums is the longest block;
@@ -147,7 +148,14 @@ def main(argv=None):
     parser.add_argument("--ticks", type=int, default=30)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    machine, started, rows = measure.rows_in_blender(scenes(), lambda case: drag(case, args.ticks))
+    cases = scenes()
+
+    def measured(case):
+        if case is cases[0]:  # the session's first drag loads the compiled loops: not what a drag costs
+            drag(case, 5)
+        return drag(case, args.ticks)
+
+    machine, started, rows = measure.rows_in_blender(cases, measured)
     sections = [markdown(rows, args.ticks)]
     report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, {"live": rows})
 

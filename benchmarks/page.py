@@ -239,7 +239,7 @@ def assemble(bench, page, images, now=None, version=None, revision=None, package
         f"Generated on {now:%Y-%m-%d %H:%M} UTC from the outputs in `{bench_name(bench)}/`, in a checkout of "
         f"Detail Deform {version or addon_version()} at commit {revision or commit()}. Installed there: "
         f"{packages or package_versions()}. Each section names the machine and the date of its own run. "
-        "`make bench` runs the three benchmarks below and then writes this page; the figures are what "
+        f"`make bench` runs the {len(SECTIONS)} benchmarks below and then writes this page; the figures are what "
         "they printed, on that machine that day.",
     ]
     if missing:
