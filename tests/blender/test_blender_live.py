@@ -1,5 +1,7 @@
 """Live editing: the modal's per-tick work, its cancel and confirm paths, and the live switch."""
 
+import importlib
+
 import bpy
 import numpy as np
 import pytest
@@ -104,6 +106,36 @@ def test_rigid_live_edit_drags_rigidly_and_settles_to_the_update_result(scene_wi
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
     assert not np.allclose(settled, linear, atol=1e-4)
+
+
+def test_live_edit_on_the_coarse_path_settles_to_the_update_result(scene_with_handle, glue, monkeypatch):
+    """Large meshes (from ``COARSE_ABOVE`` free vertices, lowered here) settle the rotations on
+    clusters first, in Update and in every drag move alike: the drag shows Rigid results, the rest
+    exactly what Update writes."""
+    ob, empty, vertices = scene_with_handle
+    core_deformer = importlib.import_module(glue.binding.__name__.rsplit(".", 1)[0] + ".core.deformer")
+    monkeypatch.setattr(core_deformer, "COARSE_ABOVE", 0)
+    session = glue.live_edit.LiveSession(ob)
+    deformer = glue.binding.ensure_binding(ob).deformer
+    assert deformer._rigid_system("rest").coarse is not None
+    now = [100.0]
+    session.clock = lambda: now[0]
+    session.tick()
+    settle(session, now, glue)
+    tip = vertices[:, 0] > 0.7
+    for step in range(1, 4):  # a drag of three moves, each answered beside the ticks
+        move(empty, 0.2)
+        session.tick()
+        assert worker_of(ob, glue).wait(timeout=30)
+        now[0] += 0.05
+        session.tick()
+        np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.2 * step, atol=1e-5)
+    linear = deformer.deform(glue.poses.handle_transforms(ob), rotations="linear")
+    assert not np.allclose(positions(ob), linear, atol=1e-4)  # a Rigid result, not the linear preview
+    settle(session, now, glue)
+    settled = positions(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(settled, positions(ob))
 
 
 def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_with_handle, glue, monkeypatch):
