@@ -20,9 +20,7 @@ session's first drag loads the compiled loops. Measured:
 Outputs in ``--out``: ``live.md`` and ``live.json``.
 """
 
-import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -143,11 +141,9 @@ def markdown(rows, ticks):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser = report.bench_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=30)
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = report.parsed(parser, argv)
     cases = scenes()
 
     def measured(case):

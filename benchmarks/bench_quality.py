@@ -20,9 +20,7 @@ Outputs in ``--out``: ``quality.md`` (machine, date, both tables), ``quality.jso
 case, ``large_motion_<case>.png`` (rest, the course, the defaults, Laplacian Deform 3 iterations).
 """
 
-import argparse
 import time
-from pathlib import Path
 
 from . import measure, pictures, report
 from .cases import Case, quality_cases
@@ -156,12 +154,10 @@ def run_cases(cases, measure_one):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser = report.bench_parser(__doc__)
     parser.add_argument("--skip-budgets", action="store_true", help="only the quality table")
     parser.add_argument("--skip-pictures", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = report.parsed(parser, argv)
     started = time.perf_counter()
     machine, results = run_cases(quality_cases(), measure_case)
     budget_rows = [] if args.skip_budgets else budgets()

@@ -15,9 +15,7 @@ and one picture per scene, ``real_<scene>.png`` (rest, Auto + Linear, the defaul
 Laplacian Deform 3 iterations).
 """
 
-import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -81,11 +79,9 @@ def verdicts(results):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser = report.bench_parser(__doc__)
     parser.add_argument("--skip-pictures", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = report.parsed(parser, argv)
     started = time.perf_counter()
     machine, results = run_cases(real_cases(), measure_scene)
     if not args.skip_pictures:

@@ -12,9 +12,7 @@ render): the median frame time and the frames a second it gives.
 Outputs in ``--out``: ``rigid.md`` and ``rigid.json``.
 """
 
-import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -99,12 +97,10 @@ def markdown(rows, frames):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser = report.bench_parser(__doc__)
     parser.add_argument("--sizes", type=int, nargs="+", default=[160_000, 1_000_000])
     parser.add_argument("--frames", type=int, default=FRAMES)
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = report.parsed(parser, argv)
     machine, started, rows = measure.rows_in_blender(args.sizes, lambda size: budget(grid_case(size), args.frames))
     sections = [markdown(rows, args.frames)]
     report.write_outputs(args.out, "rigid", "The defaults on large meshes", started, machine, sections, {"rigid": rows})

@@ -1,14 +1,30 @@
 """The benchmarks' report: the machine it ran on, the speed table and the move-time plot."""
 
+import argparse
 import datetime
 import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
 from .measure import CORE, OURS, laplacian_name
+
+
+def bench_parser(doc):
+    """Return a benchmark's ``ArgumentParser``: its docstring's first line, and ``--out`` (a folder)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    return parser
+
+
+def parsed(parser, argv):
+    """Return ``parser``'s arguments from argv, with the ``--out`` folder made."""
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    return args
 
 
 def write_outputs(out, stem, title, started, machine, sections, data):

@@ -61,6 +61,7 @@ class CoarseRigid:
         self.weights, self._near, self._pair_of_weight = _blend_weights(
             rest_free, self.labels, self.centroids, free_ring, spacing
         )
+        self._near_owner = np.repeat(np.arange(k), np.diff(self._near.indptr))  # the row of each pair
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
 
         reduced = (subspace.T @ (system_ff @ subspace)).tocsc()
@@ -107,8 +108,7 @@ class CoarseRigid:
         same rotation) do not cancel: the sign is one per pair of neighbouring clusters.
         """
         near = self._near
-        owner = np.repeat(np.arange(self.n_clusters), np.diff(near.indptr))
-        pair_sign = _hemisphere_signs(cluster_quaternions[:, near.indices], cluster_quaternions[:, owner])
+        pair_sign = _hemisphere_signs(cluster_quaternions[:, near.indices], cluster_quaternions[:, self._near_owner])
         local = self.weights
         signed = sp.csr_matrix(
             (local.data * pair_sign[self._pair_of_weight], local.indices, local.indptr), shape=local.shape

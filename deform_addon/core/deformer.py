@@ -336,7 +336,7 @@ class Deformer:
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
         handles = self._handle_rotations(transforms)
-        start_fixed = handles[:, self.handle_ids[self._constrained]]  # each handle vertex its own handle's
+        start_fixed = self._own_handle_rotations(handles)
         if system.coarse is None:
             start_free = blended_rotations(transforms, self._phi_t[3::4])
             return RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed), None
@@ -361,11 +361,15 @@ class Deformer:
         """Return the ``(4, H)`` quaternions of the handles' own rotations (on one hemisphere)."""
         return blended_rotations(transforms, np.eye(self.n_handles))
 
+    def _own_handle_rotations(self, handles):
+        """Return ``(4, n_c)``: each handle vertex's own handle's of the ``(4, H)`` rotations."""
+        return handles[:, self.handle_ids[self._constrained]]
+
     def _blended_rotations(self, transforms):
         """Return the ``(4, n_f)`` and ``(4, n_c)`` quaternions of the handles' rotations blended with
         the basis's weights at the free vertices (each column of those weights sums to 1), and each
         handle vertex's own handle's."""
-        own = self._handle_rotations(transforms)[:, self.handle_ids[self._constrained]]
+        own = self._own_handle_rotations(self._handle_rotations(transforms))
         return blended_rotations(transforms, self._phi_t[3::4]), own
 
     def _factor_rigid(self, matrix):
@@ -526,7 +530,11 @@ class RigidSteps:
         self.steps_since_retarget = 0
         with deformer._rigid_lock:
             self._work = deformer._rest_t[:, deformer._order]  # by column; the vertices kept at rest stay
-            deformer._smooth_into(self.transforms, self._work)  # the linear B' as the start
+            coarse = len(deformer._free) and deformer._rigid_system("rest").coarse is not None
+            if coarse and deformer._full_steps("rest") > 0:  # every move solves from given rotations
+                deformer._handle_targets_into(self.transforms, self._work)  # (the free ones are not read)
+            else:
+                deformer._smooth_into(self.transforms, self._work)  # the linear B': 0 steps, warm retargets
             if len(deformer._free):
                 self._iterate, self._coarse = deformer._start_rigid(self._work, "rest", self.transforms)
                 if self._coarse is None:
@@ -563,7 +571,7 @@ class RigidSteps:
                     self._iterate.free_positions,
                     self._work[:, deformer._constrained_columns],
                     self._coarse.vertex_quaternions(),
-                    self._coarse.handles[:, deformer.handle_ids[deformer._constrained]],
+                    deformer._own_handle_rotations(self._coarse.handles),
                 )
                 self._restart = False
             self._iterate.step()
