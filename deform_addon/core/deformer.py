@@ -51,14 +51,17 @@ RIGID_ITERATIONS = 8
 #: benchmark's turned handles stretch less with it, at the cost of a factor with the bi-Laplacian's fill.
 RIGID_SMOOTHNESS = 0.1
 
-#: The solver of the rigid steps, which solve once a step: cholespy's solve is faster than cvxopt's
-#: (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large again as the bind's.
+#: The solver of the rigid steps, which solve once a step: cholespy's solve of three columns is
+#: faster than cvxopt's (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large
+#: again as the bind's.
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
-#: their system, instead of a factor of their own: memory and bind time matter more there than
-#: the faster solves of cholespy.
-REFACTOR_ABOVE = 400_000
+#: their system, instead of a factor of their own: memory and bind time matter more there than the
+#: faster solves of cholespy, and cvxopt's solves release the interpreter lock (``nogil_solve``)
+#: where cholespy's hold it, for about 50 ms at 160k free vertices and more on larger meshes: a
+#: drag's solves beside Blender would stop its main thread that long.
+REFACTOR_ABOVE = 200_000
 
 #: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of
 #: ``coarse.CLUSTERS`` clusters (``COARSE_STEPS`` steps there), then takes ``FINE_STEPS`` steps of the

@@ -8,6 +8,8 @@ otherwise (its wheels cover older macOS releases than cvxopt's).
 import numpy as np
 import scipy.sparse as sp
 
+from . import nogil_solve
+
 try:
     from cvxopt import cholmod as _cvxopt_cholmod
     from cvxopt import matrix as _cvxopt_matrix
@@ -131,14 +133,20 @@ class SparseCholesky:
     def solve(self, right_sides):
         """Return ``X`` with ``matrix @ X = right_sides``, an ``(n,)`` or ``(n, k)`` float64 array.
 
-        right_sides: ``(n,)`` or ``(n, k)``, dense or (for ``(n, k)``) scipy sparse. cvxopt solves
-        one column of a dense right side at a time, but a sparse one in blocks of four (CHOLMOD's
-        ``cholmod_spsolve``), which is faster per column, so several columns go that way.
+        right_sides: ``(n,)`` or ``(n, k)``, dense or (for ``(n, k)``) scipy sparse. A cvxopt factor
+        solves a dense right side through ``nogil_solve`` (all columns at once, and other threads run
+        meanwhile); where that is not available, cvxopt solves one column of a dense right side at
+        a time, but a sparse one in blocks of four (CHOLMOD's ``cholmod_spsolve``), which is faster
+        per column, so several columns go that way.
         """
         if sp.issparse(right_sides) and self.backend == "cvxopt":
             columns = _cvxopt_triplets(right_sides.astype(np.float64))
             return _cvxopt_solve_columns(self._factor, columns, right_sides.shape)
         b = right_sides.toarray() if sp.issparse(right_sides) else np.asarray(right_sides, dtype=np.float64)
+        if self.backend == "cvxopt":
+            solved = nogil_solve.solve(self._factor, b.reshape(self.size, -1))
+            if solved is not None:
+                return solved.reshape(b.shape)
         if self.backend == "cvxopt" and b.ndim == 2 and b.shape[1] > 1:
             columns = _cvxopt_sparse(_cvxopt_matrix(np.asfortranarray(b)))
             return _cvxopt_solve_columns(self._factor, columns, b.shape)

@@ -1,0 +1,152 @@
+"""CHOLMOD's solve of a cvxopt factor, called so that it releases the interpreter lock.
+
+cvxopt's own ``cholmod.solve`` holds Python's interpreter lock for the whole solve, and one column at
+a time: on a worker thread, a 1M-vertex solve then stops Blender's main thread for over half a
+second. Called through ``ctypes`` (which releases the lock around a foreign call), the same
+``cholmod_l_solve`` of the same library, on the same factor, solves every column at once while the
+main thread runs on. The library is the one cvxopt loaded (the symbols are looked up through its
+extension module, or in the shared libraries shipped beside it); where none exports them (cvxopt's
+Windows wheel links CHOLMOD into its module), ``available`` is False and the caller keeps cvxopt's
+solve. A small system is solved both ways once, on first use, before this path is trusted.
+"""
+
+import ctypes
+import glob
+import os
+import threading
+
+import numpy as np
+
+try:
+    from cvxopt import cholmod as _cvxopt_cholmod
+    from cvxopt import matrix as _cvxopt_matrix
+    from cvxopt import spmatrix as _cvxopt_spmatrix
+except ImportError:  # pragma: no cover - where the cvxopt wheel is missing
+    _cvxopt_cholmod = None
+
+#: CHOLMOD's codes: solve A x = b; real entries; double precision.
+_SOLVE_A, _REAL, _DOUBLE = 0, 1, 0
+
+#: Bytes set aside for a ``cholmod_common`` (its size differs between CHOLMOD versions; all are smaller).
+_COMMON_BYTES = 1 << 16
+
+
+class _Dense(ctypes.Structure):
+    """CHOLMOD's ``cholmod_dense`` (the same layout in versions 3 to 5): a column-major matrix."""
+
+    _fields_ = [
+        ("nrow", ctypes.c_size_t),
+        ("ncol", ctypes.c_size_t),
+        ("nzmax", ctypes.c_size_t),
+        ("d", ctypes.c_size_t),
+        ("x", ctypes.c_void_p),
+        ("z", ctypes.c_void_p),
+        ("xtype", ctypes.c_int),
+        ("dtype", ctypes.c_int),
+    ]
+
+
+_state = {}  # "library": the CDLL or None, once looked for; "checked": the self-check's verdict
+_lookup_lock = threading.Lock()
+_per_thread = threading.local()  # each thread's cholmod_common (it holds the solve's work space)
+
+
+def _candidate_paths():
+    """Return the files that may export CHOLMOD's symbols to cvxopt: its module, then the libraries beside it."""
+    module = _cvxopt_cholmod.__file__
+    package = os.path.dirname(module)
+    patterns = [os.path.join(folder, "*cholmod*") for folder in (package, os.path.join(package, ".dylibs"))]
+    patterns.append(os.path.join(os.path.dirname(package), "cvxopt.libs", "*cholmod*"))
+    found = [path for pattern in patterns for path in sorted(glob.glob(pattern)) if path != module]
+    return [module, *found]
+
+
+def _load_library():
+    """Return the ``ctypes.CDLL`` with ``cholmod_l_solve`` as cvxopt uses it, or None."""
+    for path in _candidate_paths():
+        try:
+            library = ctypes.CDLL(path)
+            solve, start, free = library.cholmod_l_solve, library.cholmod_l_start, library.cholmod_l_free_dense
+        except (OSError, AttributeError):
+            continue
+        start.argtypes, start.restype = [ctypes.c_void_p], ctypes.c_int
+        solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
+        solve.restype = ctypes.POINTER(_Dense)
+        free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
+        return library
+    return None
+
+
+def _common(library):
+    """Return this thread's started ``cholmod_common`` (a buffer)."""
+    common = getattr(_per_thread, "common", None)
+    if common is None:
+        common = ctypes.create_string_buffer(_COMMON_BYTES)
+        library.cholmod_l_start(common)
+        _per_thread.common = common
+    return common
+
+
+_get_name = ctypes.pythonapi.PyCapsule_GetName
+_get_name.argtypes, _get_name.restype = [ctypes.py_object], ctypes.c_char_p
+_get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+_get_pointer.argtypes, _get_pointer.restype = [ctypes.py_object, ctypes.c_char_p], ctypes.c_void_p
+
+
+def _solve_with(library, factor, right_sides):
+    """Return ``(n, k)`` X for the ``(n, k)`` float64 right sides, or None if CHOLMOD gave no result."""
+    b = np.asfortranarray(right_sides, dtype=np.float64)
+    rows, columns = b.shape
+    pointer = _get_pointer(factor, _get_name(factor))
+    dense = _Dense(rows, columns, rows * columns, rows, b.ctypes.data, None, _REAL, _DOUBLE)
+    common = _common(library)
+    solution = library.cholmod_l_solve(_SOLVE_A, pointer, ctypes.byref(dense), common)
+    if not solution:
+        return None
+    try:
+        values = ctypes.cast(solution.contents.x, ctypes.POINTER(ctypes.c_double))
+        return np.ctypeslib.as_array(values, shape=(columns, rows)).T.copy()
+    finally:
+        library.cholmod_l_free_dense(ctypes.byref(solution), common)
+
+
+def _passes_check(library):
+    """Return True if this path solves a small system as cvxopt's own solve does."""
+    size = 40
+    diagonal = np.arange(size), np.arange(size)
+    below = np.arange(1, size), np.arange(size - 1)
+    rows = np.concatenate([diagonal[0], below[0]])
+    cols = np.concatenate([diagonal[1], below[1]])
+    values = np.concatenate([np.full(size, 4.0), np.full(size - 1, -1.0)])
+    matrix = _cvxopt_spmatrix(
+        _cvxopt_matrix(values), _cvxopt_matrix(rows.astype(np.intp)), _cvxopt_matrix(cols.astype(np.intp))
+    )
+    factor = _cvxopt_cholmod.symbolic(matrix, uplo="L")
+    _cvxopt_cholmod.numeric(matrix, factor)
+    right = np.random.default_rng(0).random((size, 3))
+    expected = _cvxopt_matrix(np.asfortranarray(right))
+    _cvxopt_cholmod.solve(factor, expected)
+    solved = _solve_with(library, factor, right)
+    return solved is not None and np.allclose(solved, np.array(expected), rtol=1e-12, atol=1e-14)
+
+
+def available():
+    """Return True if cvxopt's factors can be solved here without the interpreter lock."""
+    with _lookup_lock:
+        if "checked" not in _state:
+            library = _load_library() if _cvxopt_cholmod is not None else None
+            _state["library"] = library
+            _state["checked"] = library is not None and _passes_check(library)
+        return _state["checked"]
+
+
+def solve(factor, right_sides):
+    """Return ``X`` with ``A X = right_sides`` for a cvxopt CHOLMOD ``factor`` of A, or None.
+
+    right_sides: ``(n, k)`` float64. Returns an ``(n, k)`` float64 array, or None where this path is
+    not ``available`` or CHOLMOD ran out of memory (the caller then solves with cvxopt itself). The
+    interpreter lock is released for the solve; the factor must not change meanwhile.
+    """
+    if not available():
+        return None
+    return _solve_with(_state["library"], factor, right_sides)

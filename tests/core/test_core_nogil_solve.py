@@ -1,0 +1,67 @@
+"""A cvxopt factor's solve releases the interpreter lock, and gives cvxopt's own solution."""
+
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from cvxopt import cholmod
+from cvxopt import matrix as cvxopt_matrix
+
+from deform_addon.core import nogil_solve
+from deform_addon.core.solver import SparseCholesky
+
+pytestmark = pytest.mark.skipif(
+    sys.platform == "win32", reason="cvxopt's Windows wheel links CHOLMOD into its module, so cvxopt solves there"
+)
+
+
+def grid_laplacian(side, shift):
+    """A positive definite ``(side**2, side**2)`` five-point Laplacian plus ``shift`` on the diagonal."""
+    path = sp.diags([-np.ones(side - 1), 2.0 * np.ones(side), -np.ones(side - 1)], [-1, 0, 1])
+    return (sp.kronsum(path, path) + shift * sp.identity(side * side)).tocsc()
+
+
+def test_it_is_found_for_the_cvxopt_that_is_installed():
+    assert nogil_solve.available()
+
+
+@pytest.mark.parametrize("columns", [1, 3, 8])
+def test_it_solves_as_cvxopt_itself_does(columns):
+    matrix = grid_laplacian(30, 0.01)
+    factor = SparseCholesky(matrix, "cvxopt")
+    right = np.random.default_rng(1).normal(size=(matrix.shape[0], columns))
+    solved = nogil_solve.solve(factor._factor, right)
+    own = cvxopt_matrix(np.asfortranarray(right))
+    cholmod.solve(factor._factor, own)
+    np.testing.assert_allclose(solved, np.array(own), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(matrix @ factor.solve(right), right, atol=1e-9)
+
+
+def test_a_refactored_factor_solves_its_new_matrix():
+    factor = SparseCholesky(grid_laplacian(20, 0.01), "cvxopt")
+    factor.refactor_with_diagonal(np.full(400, 5.0))
+    right = np.arange(400.0)
+    np.testing.assert_allclose(grid_laplacian(20, 5.01) @ factor.solve(right), right, atol=1e-9)
+
+
+def test_another_thread_runs_while_a_large_system_is_solved():
+    """The main thread's longest wait during the solves is a small part of one solve's time."""
+    matrix = grid_laplacian(300, 1e-3)  # 90k unknowns: a solve of tens of milliseconds
+    factor = SparseCholesky(matrix, "cvxopt")
+    right = np.ones((matrix.shape[0], 3))
+    started = time.perf_counter()
+    factor.solve(right)
+    one_solve = time.perf_counter() - started
+    solving = threading.Thread(target=lambda: [factor.solve(right) for _ in range(5)])
+    gaps, last = [], time.perf_counter()
+    solving.start()
+    while solving.is_alive():
+        sum(range(200))
+        now = time.perf_counter()
+        gaps.append(now - last)
+        last = now
+    solving.join()
+    assert max(gaps) < 0.5 * one_solve
