@@ -1,6 +1,7 @@
 """Live Edit with Rigid rotations: a scripted drag through ``LiveSession``, what it shows and what it costs.
 
-Run: ``.venv/bin/python -m benchmarks.bench_live [--out out/bench] [--ticks 30]``.
+Run: ``.venv/bin/python -m benchmarks.bench_live [--out out/bench] [--ticks 30] [--scenes 1000k knight]``
+(``--scenes``: only the scenes whose names contain one of these words).
 
 For each scene (real meshes of ``real_cases``, tubes bent and twisted, bumpy grids of 160k and 1M vertices),
 in one bpy process with the defaults (Auto detail size, Rigid): bind through the operator, start a
@@ -143,8 +144,9 @@ def markdown(rows, ticks):
 def main(argv=None):
     parser = report.bench_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=30)
+    parser.add_argument("--scenes", nargs="+", default=None, help="only the scenes whose names contain one of these")
     args = report.parsed(parser, argv)
-    cases = scenes()
+    cases = [case for case in scenes() if not args.scenes or any(word in case.mesh for word in args.scenes)]
 
     def measured(case):
         if case is cases[0]:  # the session's first drag loads the compiled loops: not what a drag costs

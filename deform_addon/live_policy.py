@@ -6,7 +6,8 @@ slow to compute on every tick of a drag. So a live path posts the handles' trans
 binding's ``RigidWorker`` (``core.rigid_worker``) and shows what it has finished: while a handle
 moves, one warm step from the last pose's state (a Rigid result that keeps up with the hand); once no
 handle has moved for ``SETTLE_SECONDS``, the full result, equal to Update's. Until the worker's first
-step of a drag is ready, the linear result shows. With Linear rotations, or a stage other than the
+step of a drag is ready, the linear result shows, which the worker computes too: the main thread only
+writes. With Linear rotations, or a stage other than the
 result, every write is final and made on the spot.
 """
 
@@ -58,14 +59,11 @@ class Settling:
             worker.error = None
             return update(ob, depsgraph=depsgraph)
         result = worker.take()  # what finished before this tick: a pose posted now is answered at a later one
-        wrote_linear = False
         if moved:
             self.moved_at = now
-            if result is None and (binding.shown is None or binding.shown[2] not in (PREVIEW, "linear")):
-                # the linear result until the first warm step is up, written before the worker is
-                # posted to: its first step holds the deformer for a while
-                wrote_linear = update(ob, depsgraph=depsgraph, rotations="linear")
-            worker.post(transforms)
+            # a drag's first pose: the worker's Linear result shows until its first warm step is up
+            first = result is None and (binding.shown is None or binding.shown[2] not in (PREVIEW, "linear"))
+            worker.post(transforms, linear_first=first)
             binding.posted = transforms
             binding.final_posted = False
         resting = self.seconds_to_rest(now) == 0
@@ -73,9 +71,10 @@ class Settling:
             worker.post(transforms, final=True)
             binding.final_posted = True
         if result is not None and (result.final or not resting):
-            show_result(ob, result.transforms, result.positions, "rigid" if result.final else PREVIEW)
+            shown_as = "linear" if result.linear else "rigid" if result.final else PREVIEW
+            show_result(ob, result.transforms, result.positions, shown_as)
             return True
-        return wrote_linear
+        return False
 
     def pending(self, ob):
         """Return True while ob still waits for its worker's full result (a timer should look again)."""

@@ -10,12 +10,16 @@ every tick and takes whatever the worker has finished, without waiting for it:
   full result itself;
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
-  cancels it between two steps.
+  cancels it between two steps;
+- the first pose of a drag can ask for the Linear result first (``linear_first``), which the worker
+  finishes before its rigid steps: the mesh follows the hand at once, and the caller's thread never
+  computes a move itself (a Linear move of a 1M-vertex mesh takes about a tenth of a second).
 
 The work runs on a thread of its own, started when a pose is posted and ended when nothing is left
 to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
-loops release the interpreter lock; the sparse solves do not, so the
-caller's thread can still wait for up to one solve at a time.
+loops release the interpreter lock, and so do the solves of cvxopt's factors (``nogil_solve``);
+cholespy's, which the rigid steps of meshes under ``deformer.REFACTOR_ABOVE`` free vertices use, do
+not, so the caller's thread can still wait for up to one of those at a time.
 """
 
 import threading
@@ -34,11 +38,13 @@ FULL_PER_MOVE_SECONDS = 0.05
 @dataclass(frozen=True)
 class RigidResult:
     """What the worker finished: positions ``(n, 3)`` float64 for ``(H, 4, 4)`` transforms; final: the
-    full Rigid result (as ``Deformer.deform`` gives it) or a warm step of a drag."""
+    full Rigid result (as ``Deformer.deform`` gives it) or a warm step of a drag; linear: the Linear
+    result a drag's first pose asked for first (``RigidWorker.post``)."""
 
     transforms: np.ndarray
     positions: np.ndarray
     final: bool
+    linear: bool = False
 
 
 class RigidWorker:
@@ -54,9 +60,12 @@ class RigidWorker:
         self._step_seconds = self._full_steps = None  # how long a drag's warm step took, and of how many
         self.error = None  # what the last computation raised, if it failed
 
-    def post(self, transforms, final=False):
-        """Ask for the result at ``(H, 4, 4)`` transforms (the full one if ``final``); return at once."""
-        request = (np.array(transforms, dtype=np.float64), bool(final))
+    def post(self, transforms, final=False, linear_first=False):
+        """Ask for the result at ``(H, 4, 4)`` transforms (the full one if ``final``); return at once.
+
+        linear_first: finish the Linear result at these transforms first (a drag's first pose).
+        """
+        request = (np.array(transforms, dtype=np.float64), bool(final), bool(linear_first))
         with self._condition:
             self._request = request  # an older pose not started yet is dropped: only the newest matters
             if self._thread is None or not self._thread.is_alive():
@@ -92,16 +101,28 @@ class RigidWorker:
                 if self._request is None:
                     self._thread = None
                     return
-                (transforms, final), self._request = self._request, None
+                (transforms, final, linear_first), self._request = self._request, None
             try:
                 with on_one_core():  # the other core stays Blender's
+                    if linear_first:
+                        self._publish(self._linear(transforms))
                     result = self._full(transforms) if final else self._step(transforms)
             except Exception as error:  # a live path must never lose its worker to one bad pose
                 self.error = error
+                self.take()  # nor show a preview of the pose that failed, after the failure
                 result = None
-            if result is not None:
-                with self._condition:
-                    self._result = result
+            self._publish(result)
+
+    def _publish(self, result):
+        """Make ``result`` (a ``RigidResult`` or None) the one ``take`` returns next."""
+        if result is not None:
+            with self._condition:
+                self._result = result
+
+    def _linear(self, transforms):
+        """The Linear result at ``transforms``."""
+        positions = self._deformer.deform(transforms, rotations="linear")
+        return RigidResult(transforms, positions, final=False, linear=True)
 
     def _step(self, transforms):
         """The drag's answer at ``transforms``: the full result itself where it takes at most

@@ -1,5 +1,7 @@
 """Building test scenes with bpy: a mesh object from arrays, handles from vertex index lists."""
 
+import time
+
 import bpy
 import numpy as np
 
@@ -85,3 +87,13 @@ def bind_and_lift(empty, dz):
     empty.location.z += dz
     bpy.context.view_layer.update()
     bpy.ops.object.detail_deform_update()
+
+
+def tick_until_updated(session, ticks=600):
+    """Tick a ``LiveSession`` every 10 ms until it writes something (a Rigid drag's answers are
+    computed beside the ticks); return True if it did."""
+    for _ in range(ticks):
+        if session.tick() == "updated":
+            return True
+        time.sleep(0.01)
+    return False

@@ -1,11 +1,12 @@
 """Live editing: the modal's per-tick work, its cancel and confirm paths, and the live switch."""
 
 import importlib
+import time
 
 import bpy
 import numpy as np
 import pytest
-from blender_scene import grid, mesh_object, positions, two_handle_grid
+from blender_scene import grid, mesh_object, positions, tick_until_updated, two_handle_grid
 from mathutils import Matrix
 
 
@@ -25,11 +26,11 @@ def test_tick_follows_the_empty_and_cancel_restores(scene_with_handle, glue):
     assert ob.detail_deform.is_bound
     now = [100.0]
     session.clock = lambda: now[0]
-    assert session.tick() == "updated"  # the first tick shows the current pose
+    assert tick_until_updated(session)  # the first ticks show the current pose
     settle(session, now, glue)
     assert session.tick() == "idle"  # nothing moved, nothing computing
     move(empty, 0.4)
-    assert session.tick() == "updated"
+    assert tick_until_updated(session)
     tip = vertices[:, 0] > 0.7
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.4, atol=1e-5)
     session.cancel()
@@ -67,7 +68,8 @@ def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, g
     ob.detail_deform.rotations = "RIGID"  # a linear preview still showing becomes the rigid result
     session = glue.live_edit.LiveSession(ob)
     move(empty, 0.3)
-    assert session.tick() == "updated"
+    with glue.binding.ensure_binding(ob).deformer._rigid_lock:  # the rigid steps wait
+        assert tick_until_updated(session)
     preview = positions(ob)
     session.confirm()
     confirmed = positions(ob)
@@ -87,11 +89,14 @@ def test_rigid_live_edit_drags_rigidly_and_settles_to_the_update_result(scene_wi
     session.tick()
     settle(session, now, glue)
     move(empty, 0.5)
-    assert session.tick() == "updated"
     deformer = glue.binding.ensure_binding(ob).deformer
+    with deformer._rigid_lock:  # the warm step waits: the worker's Linear preview comes first
+        assert session.tick() == "idle"  # the first tick of a drag posts the pose; the worker computes
+        shown_linear = tick_until_updated(session)
     transforms = glue.poses.handle_transforms(ob)
     linear = deformer.deform(transforms, rotations="linear")
-    np.testing.assert_allclose(positions(ob), linear, atol=1e-6)  # the first tick of a drag: linear
+    assert shown_linear and glue.binding.ensure_binding(ob).shown[2] == "linear"
+    np.testing.assert_allclose(positions(ob), linear, atol=1e-6)
     assert worker_of(ob, glue).wait(timeout=30)
     now[0] += 0.1
     assert session.tick() == "updated"  # the warm step is up
@@ -148,9 +153,16 @@ def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_wit
     now = [100.0]
     monkeypatch.setattr(follow, "clock", lambda: now[0])
     empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.5)) @ empty.matrix_world  # dragged, not evaluated yet
-    follow.update_followers(bpy.context.scene, preview=True)
-    linear = positions(ob)
     deformer = glue.binding.ensure_binding(ob).deformer
+    with deformer._rigid_lock:  # the warm step waits: the worker's Linear preview comes first
+        follow.update_followers(bpy.context.scene, preview=True)  # posts the pose
+        for _ in range(600):
+            worker = worker_of(ob, glue)
+            if worker._result is not None:
+                break
+            time.sleep(0.01)
+        follow.update_followers(bpy.context.scene, preview=True)  # writes the preview
+    linear = positions(ob)
     np.testing.assert_allclose(linear, deformer.deform(glue.poses.handle_transforms(ob), rotations="linear"), atol=1e-6)
     assert worker_of(ob, glue).wait(timeout=30)
     now[0] += 0.1
@@ -185,7 +197,7 @@ def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_hand
     before = positions(ob)
     session = glue.live_edit.LiveSession(ob)
     move(empty, 0.5)
-    assert session.tick() == "updated"
+    assert tick_until_updated(session)
     session.cancel()
     np.testing.assert_array_equal(positions(ob), before)
 

@@ -4,7 +4,7 @@ ride along, and Reset, Unbind, Apply and a bake leave them as an artist expects.
 import bpy
 import numpy as np
 import pytest
-from blender_scene import evaluated_positions, positions, two_handle_grid
+from blender_scene import evaluated_positions, positions, tick_until_updated, two_handle_grid
 from mathutils import Matrix
 
 from deform_addon.core.corner_carry import CornerCarry
@@ -217,7 +217,7 @@ def test_live_edit_cancel_and_an_applied_scale_take_the_keys_along(empty_scene, 
     session = glue.live_edit.LiveSession(ob)
     empty.location.z += 0.3
     bpy.context.view_layer.update()
-    assert session.tick() == "updated"
+    assert tick_until_updated(session)
     assert not np.allclose(key_positions(tip_key), before["Tip bulge"], atol=1e-3)
     session.cancel()
     for key in (tip_key, middle_key):

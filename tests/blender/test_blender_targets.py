@@ -4,7 +4,15 @@ its handle exactly as a visible one, and a bone of an Armature moves a handle as
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, mesh_object, parent_in_place, positions, select_in_edit_mode, two_handle_grid
+from blender_scene import (
+    activate,
+    mesh_object,
+    parent_in_place,
+    positions,
+    select_in_edit_mode,
+    tick_until_updated,
+    two_handle_grid,
+)
 from test_blender_production import followed_frames, render_animation, render_scene
 
 from benchmarks.cases import bumpy_tube
@@ -245,7 +253,7 @@ def test_a_bone_handle_follows_update_live_edit_and_a_hidden_rig(empty_scene, gl
     assert session.tick() == "idle"  # Bind showed the pose already
     rig.pose.bones["Lower"].location = (0.0, 0.5, 0.0)  # along the bone (its y): the world z, both bones
     bpy.context.view_layer.update()
-    assert session.tick() == "updated"
+    assert tick_until_updated(session)
     session.confirm()
     top = vertices[:, 2] >= 3.7
     np.testing.assert_allclose(positions(ob)[top], vertices[top] + [0.0, 0.0, 0.5], atol=1e-5)

@@ -57,3 +57,22 @@ def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch,
     result = worker.take()
     assert not result.final
     assert np.array_equal(result.positions, deformer.deform(case.pose)) == full_per_move
+
+
+def test_a_drags_first_pose_gets_the_linear_result_before_the_rigid_steps():
+    """The worker computes the Linear preview too, so the caller's thread only writes results."""
+    case, deformer = camel()
+    worker = RigidWorker(deformer)
+    transforms = case.transforms(0.5)
+    with deformer._rigid_lock:  # the rigid steps wait: what the worker finishes first is the preview
+        worker.post(transforms, linear_first=True)
+        for _ in range(600):
+            preview = worker.take()
+            if preview is not None:
+                break
+            worker.wait(timeout=0.05)
+    assert preview.linear and not preview.final
+    np.testing.assert_array_equal(preview.positions, deformer.deform(transforms, rotations="linear"))
+    assert worker.wait(timeout=60)
+    step = worker.take()
+    assert not step.linear and not np.allclose(step.positions, preview.positions, atol=1e-6)
