@@ -51,8 +51,6 @@ def scenes():
 
 def drag(case, ticks):
     """Drag one scene through a ``LiveSession``; return its row of figures."""
-    from deform_addon.core.quality import measure as measure_quality
-
     bpy = measure.bpy
     live_edit, live_policy = blender_session.glue("live_edit"), blender_session.glue("live_policy")
     ensure_binding = blender_session.glue("binding").ensure_binding
@@ -80,9 +78,7 @@ def drag(case, ticks):
         blocks.append(ticked + late)
         if k % 5 == 0 and binding.shown is not None:
             shown_transforms = np.array(binding.shown[1])
-            # the tick whose pose is nearest the shown one (Blender's float32 matrices round them)
-            distances = [np.abs(case.transforms(j / ticks) - shown_transforms).max() for j in range(k + 1)]
-            lags.append(k - int(np.argmin(distances)))
+            lags.append(k - nearest_pose(case, shown_transforms, ticks, k))
             shown.append((shown_transforms, measure.evaluated_positions(ob).astype(np.float64)))
     now[0] += live_policy.SETTLE_SECONDS
     rested = time.perf_counter()
@@ -99,13 +95,7 @@ def drag(case, ticks):
     measure.run_operator(bpy.ops.object.detail_deform_update, ob)
     update_s = time.perf_counter() - started
     exact = bool(np.array_equal(final, measure.evaluated_positions(ob)))
-    ratios, extra_folds = [], []
-    for transforms, positions in shown:
-        full = binding.deformer.deform(transforms)
-        live_quality = measure_quality(case.vertices, positions, case.triangles)
-        full_quality = measure_quality(case.vertices, full, case.triangles)
-        ratios.append(live_quality.largest / full_quality.largest)
-        extra_folds.append(live_quality.folded - full_quality.folded)
+    stretch_ratio, extra_folds = against_full(case, binding.deformer, shown)
     measure.run_operator(bpy.ops.object.detail_deform_unbind, ob)
     measure.remove_objects([ob, *empties])
     return {
@@ -113,13 +103,34 @@ def drag(case, ticks):
         "vertices": case.n_vertices,
         "tick_ms": 1e3 * float(np.median(blocks[:ticks])),
         "longest_block_ms": 1e3 * float(max(blocks)),
-        "stretch_ratio": float(max(ratios)),
-        "extra_folds": int(max(extra_folds)),
+        "stretch_ratio": stretch_ratio,
+        "extra_folds": extra_folds,
         "lag_ticks": int(max(lags)),
         "to_final_s": to_final,
         "update_s": update_s,
         "final_is_update": exact,
     }
+
+
+def against_full(case, deformer, shown):
+    """Return the worst ratio of the shown results' largest edge stretch to the full Rigid result's at
+    the same pose, and the most folds beyond the full result's; shown: ``(transforms, positions)`` pairs."""
+    from deform_addon.core.quality import measure as measure_quality
+
+    ratios, extra_folds = [], []
+    for transforms, positions in shown:
+        live_quality = measure_quality(case.vertices, positions, case.triangles)
+        full_quality = measure_quality(case.vertices, deformer.deform(transforms), case.triangles)
+        ratios.append(live_quality.largest / full_quality.largest)
+        extra_folds.append(live_quality.folded - full_quality.folded)
+    return float(max(ratios)), int(max(extra_folds))
+
+
+def nearest_pose(case, transforms, steps, upto):
+    """Return the step j in ``0..upto`` whose pose ``case.transforms(j / steps)`` is nearest ``transforms``
+    (Blender's float32 matrices round them)."""
+    distances = [np.abs(case.transforms(j / steps) - transforms).max() for j in range(upto + 1)]
+    return int(np.argmin(distances))
 
 
 def markdown(rows, ticks):

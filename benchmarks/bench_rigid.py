@@ -6,8 +6,15 @@ For each bumpy grid (2 handles: a held strip and a strip lifted and tilted, as i
 ``bench_quality``), in one bpy process with the defaults (Auto detail size, Rigid), through the
 operators: the Bind; ``detail_deform_update`` at the full pose (median of 5); then Follow Empties
 switched on and the Empty keyframed from rest to the pose over 24 frames, played by a
-``scene.frame_set`` loop (each frame is the converged result, written on the spot, as during a
-render): the median frame time and the frames a second it gives.
+``scene.frame_set`` loop (each frame is the converged result, written on the spot, as a script's
+frame, a render's or a bake's gets it): the median frame time and the frames a second it gives.
+
+Then the same frames as the timeline plays them in a window, one every 1/24 s: through the live
+policy, which posts each frame's pose to the rigid worker and writes what it finished
+(``handlers.viewport_playing`` is made to answer yes; background Blender has no window). Measured as
+``bench_live`` measures a drag: the main thread's time per frame and its longest block, every sixth
+frame what the mesh shows against the full result at the pose it shows, how many frames that pose
+lags, and the time from the last frame to the full result.
 
 Outputs in ``--out``: ``rigid.md`` and ``rigid.json``.
 """
@@ -16,11 +23,17 @@ import time
 
 import numpy as np
 
+from scripts import blender_session
+
 from . import measure, report
+from .bench_live import against_full, nearest_pose
 from .cases import Case
 from .meshes import bumpy_grid, lift_transforms, strip_handles
 
 FRAMES = 24
+
+#: The timeline's playback rate in the viewport measurement (frames a second).
+PLAYBACK_FPS = 24
 
 
 def grid_case(size):
@@ -62,6 +75,7 @@ def budget(case, frames):
     last = measure.evaluated_positions(ob).astype(np.float64)
     measure.run_operator(bpy.ops.object.detail_deform_update, ob)
     played_is_update = bool(np.array_equal(last, measure.evaluated_positions(ob)))
+    viewport = viewport_playback(case, ob, frames)
     ob.detail_deform.follow_empties = False
     for empty in moving:
         empty.animation_data_clear()
@@ -76,6 +90,54 @@ def budget(case, frames):
         "frame_ms": 1e3 * frame_s,
         "fps": 1.0 / frame_s,
         "played_is_update": played_is_update,
+        **viewport,
+    }
+
+
+def viewport_playback(case, ob, frames):
+    """Play the keyframed frames as the timeline does in a window; return the figures (see the module)."""
+    bpy = measure.bpy
+    handlers, follow = blender_session.glue("handlers"), blender_session.glue("follow_empties")
+    binding = blender_session.glue("binding").ensure_binding(ob)
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    said = handlers.viewport_playing
+    handlers.viewport_playing = lambda: True
+    period = 1.0 / PLAYBACK_FPS
+    blocks, shown, lags = [], [], []
+    try:
+        for frame in range(2, frames + 1):
+            started = time.perf_counter()
+            scene.frame_set(frame)
+            ran = time.perf_counter() - started
+            asleep = max(0.0, period - ran)
+            slept = time.perf_counter()
+            time.sleep(asleep)
+            blocks.append(ran + max(0.0, time.perf_counter() - slept - asleep))
+            if frame % 6 == 0 and binding.shown is not None:
+                shown_transforms = np.array(binding.shown[1])
+                lags.append(frame - 1 - nearest_pose(case, shown_transforms, frames - 1, frame - 1))
+                shown.append((shown_transforms, measure.evaluated_positions(ob).astype(np.float64)))
+        stopped = time.perf_counter()
+        while (wait := follow.settle()) is not None:
+            time.sleep(min(wait, 0.01))
+            if time.perf_counter() - stopped > 120:
+                raise RuntimeError(f"{case.mesh}: the full Rigid result did not come within 120 s of playback")
+        to_final = time.perf_counter() - stopped
+    finally:
+        handlers.viewport_playing = said
+        follow.stop()
+    final = measure.evaluated_positions(ob).astype(np.float64)
+    measure.run_operator(bpy.ops.object.detail_deform_update, ob)
+    stretch_ratio, extra_folds = against_full(case, binding.deformer, shown)
+    return {
+        "viewport_frame_ms": 1e3 * float(np.median(blocks)),
+        "viewport_longest_ms": 1e3 * float(max(blocks)),
+        "viewport_stretch_ratio": stretch_ratio,
+        "viewport_extra_folds": extra_folds,
+        "viewport_lag_frames": int(max(lags)),
+        "viewport_to_final_s": to_final,
+        "viewport_final_is_update": bool(np.array_equal(final, measure.evaluated_positions(ob))),
     }
 
 
@@ -92,6 +154,22 @@ def markdown(rows, frames):
         lines.append(
             f"| {row['case']} | {row['vertices']} | {row['bind_s']:.1f} | {row['update_ms']:.0f} "
             f"| {row['frame_ms']:.0f} | {row['fps']:.1f} | {'yes' if row['played_is_update'] else 'no'} |"
+        )
+    lines += [
+        "",
+        f"The same frames as the timeline plays them in a window ({PLAYBACK_FPS} frames a second), through the "
+        "live policy: each frame's pose goes to the rigid worker, and the frame writes what it finished.",
+        "",
+        "| case | main thread per frame, median ms | longest block ms | largest stretch ÷ full result's "
+        "(worst shown) | folds beyond the full result's (worst) | frames the shown pose lags (worst) "
+        "| last frame to full result s | full result = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['case']} | {row['viewport_frame_ms']:.1f} | {row['viewport_longest_ms']:.0f} "
+            f"| {row['viewport_stretch_ratio']:.2f} | {row['viewport_extra_folds']} | {row['viewport_lag_frames']} "
+            f"| {row['viewport_to_final_s']:.2f} | {'yes' if row['viewport_final_is_update'] else 'no'} |"
         )
     return "\n".join(lines)
 

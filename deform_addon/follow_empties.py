@@ -1,9 +1,10 @@
 """Follow Empties: every bound mesh that follows its Empties is updated when they move and on every frame.
 
-The persistent handlers (``handlers``) call ``update_followers``. A viewport drag goes through the
-live policy (``live_policy``): Rigid warm steps while a handle moves, and a timer that writes the
-full Rigid result once they rest; a frame change, a render and background Blender write the final
-result on the spot.
+The persistent handlers (``handlers``) call ``update_followers``. A viewport drag, and the frames of
+the timeline playing or scrubbed in a window, go through the live policy (``live_policy``): Rigid
+warm steps computed beside Blender while a handle moves, and a timer that writes the full Rigid
+result once they rest. A frame set by a script, a render, a bake and background Blender write the
+full result on the spot.
 """
 
 import time

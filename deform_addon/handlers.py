@@ -45,10 +45,21 @@ def _on_depsgraph_update(scene, depsgraph):
         follow_empties.update_followers(scene, depsgraph, preview=preview)
 
 
+def viewport_playing():
+    """Return True while the timeline plays or is scrubbed in a window: its frames go through the live
+    policy, like a drag. A frame set by a script, a render's or a bake's, and background Blender's
+    are not, and get the full result on the spot."""
+    if bpy.app.background:
+        return False
+    windows = bpy.context.window_manager.windows if bpy.context.window_manager else ()
+    return any(window.screen.is_animation_playing or window.screen.is_scrubbing for window in windows)
+
+
 @persistent
 def _on_frame_change(scene, depsgraph=None):
     watch_spaces(scene)
-    follow_empties.update_followers(scene, depsgraph)  # the render's depsgraph during an animation render
+    # depsgraph: the render's during an animation render
+    follow_empties.update_followers(scene, depsgraph, preview=viewport_playing())
 
 
 @persistent

@@ -189,6 +189,54 @@ def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_wit
     np.testing.assert_array_equal(settled, positions(ob))  # the rigid result, as Update gives it
 
 
+def test_viewport_playback_follows_beside_the_frames_and_settles_to_the_update_result(
+    scene_with_handle, glue, monkeypatch
+):
+    """The timeline playing in a window: each frame posts its pose to the worker and writes what it
+    finished (a frame never computes on Blender's thread); once playback stops, the settle timer
+    writes exactly Update's result. A script's frame_set gets that result on the spot."""
+    ob, empty, vertices = scene_with_handle
+    follow, scene = glue.follow_empties, bpy.context.scene
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = True
+    for frame, dz in ((1, 0.0), (12, 0.6)):
+        empty.location.z = dz
+        empty.keyframe_insert("location", frame=frame)
+    scene.frame_set(1)
+    now = [100.0]
+    monkeypatch.setattr(follow, "clock", lambda: now[0])
+    monkeypatch.setattr(glue.handlers, "viewport_playing", lambda: True)
+    binding = glue.binding.ensure_binding(ob)
+    try:
+        for frame in range(2, 13):
+            scene.frame_set(frame)
+            now[0] += 1 / 24
+        assert worker_of(ob, glue).wait(timeout=30)  # the frames were posted to the worker
+        scene.frame_set(12)  # the same frame again writes what it finished
+        assert binding.shown[2] in ("linear", glue.live_policy.PREVIEW)  # its answers, not the full result
+        now[0] += glue.live_policy.SETTLE_SECONDS
+        for _ in range(400):  # the timer, as it would run after playback stops
+            if follow.settle() is None:
+                break
+            worker_of(ob, glue).wait(timeout=5)
+        else:
+            raise AssertionError("the settle timer never finished")
+    finally:
+        follow.stop()
+    settled = positions(ob)
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(settled[tip, 2], vertices[tip, 2] + 0.6, atol=1e-5)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(settled, positions(ob))
+    monkeypatch.setattr(glue.handlers, "viewport_playing", lambda: False)
+    scene.frame_set(6)  # a script's frame: the full result at once
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    shown = positions(ob)
+    scene.frame_set(5)
+    scene.frame_set(6)
+    np.testing.assert_array_equal(positions(ob), shown)
+
+
 def test_cancel_restores_the_shape_from_before_live_not_the_rest(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
     bpy.ops.object.detail_deform_bind()
