@@ -51,8 +51,11 @@ def viewport_playing():
     are not, and get the full result on the spot."""
     if bpy.app.background:
         return False
-    windows = bpy.context.window_manager.windows if bpy.context.window_manager else ()
-    return any(window.screen.is_animation_playing or window.screen.is_scrubbing for window in windows)
+    try:
+        windows = bpy.context.window_manager.windows
+        return any(window.screen.is_animation_playing or window.screen.is_scrubbing for window in windows)
+    except (AttributeError, ReferenceError):  # no window manager here (a render's thread): not playing
+        return False
 
 
 @persistent
