@@ -66,10 +66,12 @@ def _load_library():
     for path in _candidate_paths():
         try:
             library = ctypes.CDLL(path)
-            solve, start, free = library.cholmod_l_solve, library.cholmod_l_start, library.cholmod_l_free_dense
+            solve, free = library.cholmod_l_solve, library.cholmod_l_free_dense
+            start, finish = library.cholmod_l_start, library.cholmod_l_finish
         except (OSError, AttributeError):
             continue
-        start.argtypes, start.restype = [ctypes.c_void_p], ctypes.c_int
+        for function in (start, finish):
+            function.argtypes, function.restype = [ctypes.c_void_p], ctypes.c_int
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
@@ -77,14 +79,28 @@ def _load_library():
     return None
 
 
+class _Common:
+    """A started ``cholmod_common``: the work space of one thread's solves, freed with the thread (a
+    live path's worker thread ends after each drag)."""
+
+    def __init__(self, library):
+        self._library = library
+        self.buffer = ctypes.create_string_buffer(_COMMON_BYTES)
+        library.cholmod_l_start(self.buffer)
+
+    def __del__(self):
+        try:
+            self._library.cholmod_l_finish(self.buffer)
+        except Exception:  # pragma: no cover - at interpreter exit ctypes may be gone; the process frees it
+            pass
+
+
 def _common(library):
     """Return this thread's started ``cholmod_common`` (a buffer)."""
     common = getattr(_per_thread, "common", None)
     if common is None:
-        common = ctypes.create_string_buffer(_COMMON_BYTES)
-        library.cholmod_l_start(common)
-        _per_thread.common = common
-    return common
+        common = _per_thread.common = _Common(library)
+    return common.buffer
 
 
 _get_name = ctypes.pythonapi.PyCapsule_GetName

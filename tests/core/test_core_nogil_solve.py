@@ -65,3 +65,18 @@ def test_another_thread_runs_while_a_large_system_is_solved():
         last = now
     solving.join()
     assert max(gaps) < 0.5 * one_solve
+
+
+def test_threads_one_after_the_other_each_solve_and_free_their_work_space():
+    """A live path's worker is a new thread every drag: each gets its own CHOLMOD work space."""
+    matrix = grid_laplacian(20, 0.5)
+    factor = SparseCholesky(matrix, "cvxopt")
+    right = np.ones((400, 3))
+    solutions = []
+    for _ in range(20):
+        thread = threading.Thread(target=lambda: solutions.append(factor.solve(right)))
+        thread.start()
+        thread.join()
+    assert len(solutions) == 20
+    for solution in solutions:
+        np.testing.assert_array_equal(solution, solutions[0])
