@@ -26,7 +26,7 @@ import igl
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernels
+from . import kernels, nogil_solve
 from .arap import RigidIterate, RigidRefinement
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
@@ -62,6 +62,10 @@ SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 #: where cholespy's hold it, for about 50 ms at 160k free vertices and more on larger meshes: a
 #: drag's solves beside Blender would stop its main thread that long.
 REFACTOR_ABOVE = 200_000
+
+#: ``REFACTOR_ABOVE`` where cvxopt's solves cannot release the lock (cvxopt's Windows wheel): its own
+#: solve, a column at a time, would hold it longer than cholespy's does, up to about this size.
+REFACTOR_ABOVE_HOLDING_LOCK = 400_000
 
 #: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of
 #: ``coarse.CLUSTERS`` clusters (``COARSE_STEPS`` steps there), then takes ``FINE_STEPS`` steps of the
@@ -215,7 +219,8 @@ class Deformer:
             self.timings["basis"] = time.perf_counter() - basis_started
             # A large rigid system refactors A_ff's factor in place (Smooth ARAP's system has its
             # pattern), so that no second factor of that fill is ever alive beside it.
-            large = len(free) >= REFACTOR_ABOVE and factor.backend == "cvxopt"
+            above = REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK
+            large = len(free) >= above and factor.backend == "cvxopt"
             self._reusable_factor = factor if self.rotations == "rigid" and large else None
             del factor
             if pull is not None:
