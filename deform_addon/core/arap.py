@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from . import kernels
 from .coarse import CoarseRigid
 from .normals import VertexNormals
-from .parallel import piece_bounds, run_together
+from .parallel import Beside, piece_bounds, run_together
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
@@ -78,7 +78,9 @@ class RigidRefinement:
             system, smooth_right = _smooth_system(
                 stiffness, mass[used] / mass.mean(), rest_t[:, used], n_free, smoothness
             )
-        self.factor = factor(system[:n_free][:, :n_free].tocsc()) if callable(factor) else factor
+        system_ff = system[:n_free][:, :n_free]
+        # A factorisation that releases the lock (a large mesh's refactor) runs beside the build below.
+        factoring = Beside(partial(factor, system_ff.tocsc())) if callable(factor) else None
         self._coupling = system[:n_free][:, n_free:].tocsr()
 
         position_of = np.full(len(rest_t[0]), -1, dtype=np.int64)
@@ -99,7 +101,7 @@ class RigidRefinement:
         if coarse is not None:
             fixed_handle, n_handles, clusters = coarse
             self.coarse = CoarseRigid(
-                system[:n_free][:, :n_free],
+                system_ff,
                 self._coupling,
                 self._energy,
                 rest_t[:, used],
@@ -109,6 +111,7 @@ class RigidRefinement:
             )
         self._pieces = piece_bounds(n, most=2)  # of the fit (all vertices used)
         self._free_pieces = piece_bounds(n_free, most=2)  # of the right side (the free ones)
+        self.factor = factor if factoring is None else factoring.result()
 
     def refine(self, free_t, fixed_t, iterations, start_free=None, start_fixed=None):
         """Return the ``(3, n_f)`` free positions after ``iterations`` steps.

@@ -1,13 +1,16 @@
-"""CHOLMOD's solve of a cvxopt factor, called so that it releases the interpreter lock.
+"""CHOLMOD's solve and numeric factorisation of a cvxopt factor, called so that they release the
+interpreter lock.
 
 cvxopt's own ``cholmod.solve`` holds Python's interpreter lock for the whole solve, and one column at
 a time: on a worker thread, a 1M-vertex solve then stops Blender's main thread for over half a
 second. Called through ``ctypes`` (which releases the lock around a foreign call), the same
 ``cholmod_l_solve`` of the same library, on the same factor, solves every column at once while the
-main thread runs on. The library is the one cvxopt loaded (the symbols are looked up through its
-extension module, or in the shared libraries shipped beside it); where none exports them (cvxopt's
-Windows wheel links CHOLMOD into its module), ``available`` is False and the caller keeps cvxopt's
-solve. A small system is solved both ways once, on first use, before this path is trusted.
+main thread runs on. ``cholmod_l_factorize`` likewise refactors a factor for new values while the
+caller's other threads build what does not need it. The library is the one cvxopt loaded (the
+symbols are looked up through its extension module, or in the shared libraries shipped beside it);
+where none exports them (cvxopt's Windows wheel links CHOLMOD into its module), ``available`` is
+False and the caller keeps cvxopt's own calls. A small system is refactored and solved both ways
+once, on first use, before this path is trusted.
 """
 
 import ctypes
@@ -16,6 +19,7 @@ import os
 import threading
 
 import numpy as np
+import scipy.sparse as sp
 
 try:
     from cvxopt import cholmod as _cvxopt_cholmod
@@ -24,8 +28,8 @@ try:
 except ImportError:  # pragma: no cover - where the cvxopt wheel is missing
     _cvxopt_cholmod = None
 
-#: CHOLMOD's codes: solve A x = b; real entries; double precision.
-_SOLVE_A, _REAL, _DOUBLE = 0, 1, 0
+#: CHOLMOD's codes: solve A x = b; real entries; double precision; 64-bit indices; the lower triangle.
+_SOLVE_A, _REAL, _DOUBLE, _LONG, _LOWER = 0, 1, 0, 2, -1
 
 #: Bytes set aside for a ``cholmod_common`` (its size differs between CHOLMOD versions; all are smaller).
 _COMMON_BYTES = 1 << 16
@@ -43,6 +47,27 @@ class _Dense(ctypes.Structure):
         ("z", ctypes.c_void_p),
         ("xtype", ctypes.c_int),
         ("dtype", ctypes.c_int),
+    ]
+
+
+class _Sparse(ctypes.Structure):
+    """CHOLMOD's ``cholmod_sparse`` (the same layout in versions 3 to 5): a CSC matrix."""
+
+    _fields_ = [
+        ("nrow", ctypes.c_size_t),
+        ("ncol", ctypes.c_size_t),
+        ("nzmax", ctypes.c_size_t),
+        ("p", ctypes.c_void_p),
+        ("i", ctypes.c_void_p),
+        ("nz", ctypes.c_void_p),
+        ("x", ctypes.c_void_p),
+        ("z", ctypes.c_void_p),
+        ("stype", ctypes.c_int),
+        ("itype", ctypes.c_int),
+        ("xtype", ctypes.c_int),
+        ("dtype", ctypes.c_int),
+        ("sorted", ctypes.c_int),
+        ("packed", ctypes.c_int),
     ]
 
 
@@ -68,10 +93,13 @@ def _load_library():
             library = ctypes.CDLL(path)
             solve, free = library.cholmod_l_solve, library.cholmod_l_free_dense
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
+            factorize = library.cholmod_l_factorize
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
             function.argtypes, function.restype = [ctypes.c_void_p], ctypes.c_int
+        factorize.argtypes = [ctypes.POINTER(_Sparse), ctypes.c_void_p, ctypes.c_void_p]
+        factorize.restype = ctypes.c_int
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
@@ -113,7 +141,7 @@ def _solve_with(library, factor, right_sides):
     """Return ``(n, k)`` X for the ``(n, k)`` float64 right sides, or None if CHOLMOD gave no result."""
     b = np.asfortranarray(right_sides, dtype=np.float64)
     rows, columns = b.shape
-    pointer = _get_pointer(factor, _get_name(factor))
+    pointer = _factor_pointer(factor)
     dense = _Dense(rows, columns, rows * columns, rows, b.ctypes.data, None, _REAL, _DOUBLE)
     common = _common(library)
     solution = library.cholmod_l_solve(_SOLVE_A, pointer, ctypes.byref(dense), common)
@@ -124,6 +152,29 @@ def _solve_with(library, factor, right_sides):
         return np.ctypeslib.as_array(values, shape=(columns, rows)).T.copy()
     finally:
         library.cholmod_l_free_dense(ctypes.byref(solution), common)
+
+
+def _factor_pointer(factor):
+    """Return the address of the ``cholmod_factor`` a cvxopt factor (a capsule) holds."""
+    return _get_pointer(factor, _get_name(factor))
+
+
+def _factorize_with(library, factor, lower):
+    """Refactor ``factor`` for ``lower``'s values; return False if it is not positive definite."""
+    starts = np.ascontiguousarray(lower.indptr, dtype=np.int64)
+    rows = np.ascontiguousarray(lower.indices, dtype=np.int64)
+    values = np.ascontiguousarray(lower.data, dtype=np.float64)
+    size = lower.shape[0]
+    matrix = _Sparse(
+        size, size, lower.nnz, starts.ctypes.data, rows.ctypes.data, None, values.ctypes.data, None,
+        _LOWER, _LONG, _REAL, _DOUBLE, 1, 1,
+    )  # fmt: skip
+    pointer = _factor_pointer(factor)
+    if not library.cholmod_l_factorize(ctypes.byref(matrix), pointer, _common(library)):
+        return False
+    # cholmod_factor begins with n and minor; minor < n: the factorisation stopped at a non-positive pivot
+    order, minor = (ctypes.c_size_t * 2).from_address(pointer)
+    return minor >= order
 
 
 def _passes_check(library):
@@ -143,7 +194,13 @@ def _passes_check(library):
     expected = _cvxopt_matrix(np.asfortranarray(right))
     _cvxopt_cholmod.solve(factor, expected)
     solved = _solve_with(library, factor, right)
-    return solved is not None and np.allclose(solved, np.array(expected), rtol=1e-12, atol=1e-14)
+    if solved is None or not np.allclose(solved, np.array(expected), rtol=1e-12, atol=1e-14):
+        return False
+    lower = sp.csc_matrix((values, (rows, cols)), shape=(size, size))
+    lower.sort_indices()
+    lower.data *= 2.0  # twice the matrix: half the solution
+    refactored = _factorize_with(library, factor, lower) and _solve_with(library, factor, right)
+    return refactored is not None and np.allclose(2.0 * refactored, np.array(expected), rtol=1e-12, atol=1e-14)
 
 
 def available():
@@ -154,6 +211,19 @@ def available():
             _state["library"] = library
             _state["checked"] = library is not None and _passes_check(library)
         return _state["checked"]
+
+
+def factorize(factor, lower):
+    """Refactor a cvxopt CHOLMOD ``factor`` for another matrix of its pattern; return True if done.
+
+    lower: the matrix's lower triangle, sorted CSC (the pattern the factor was analysed for). Returns
+    False if the matrix is not positive definite (the factor is unusable then), None where this path
+    is not ``available`` (the caller then refactors with cvxopt itself). The interpreter lock is
+    released meanwhile; nothing may solve with the factor until it returns.
+    """
+    if not available():
+        return None
+    return _factorize_with(_state["library"], factor, lower)
 
 
 def solve(factor, right_sides):

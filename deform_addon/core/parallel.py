@@ -64,3 +64,30 @@ def run_together(calls):
     finally:
         for job in jobs:
             job.result()
+
+
+class Beside:
+    """One call run on a thread of its own while the caller goes on; ``result`` waits for it.
+
+    The call must release the interpreter lock for most of its time to run beside the caller (a
+    factorisation through ``nogil_solve`` does); one that holds it just runs before the caller goes on.
+    """
+
+    def __init__(self, call):
+        self._outcome = None
+        self._thread = threading.Thread(target=self._run, args=(call,), name="detail_deform_beside", daemon=True)
+        self._thread.start()
+
+    def _run(self, call):
+        try:
+            self._outcome = (call(), None)
+        except BaseException as error:  # raised again in the caller's thread by result()
+            self._outcome = (None, error)
+
+    def result(self):
+        """Wait for the call; return what it returned, or raise what it raised."""
+        self._thread.join()
+        value, error = self._outcome
+        if error is not None:
+            raise error
+        return value

@@ -107,8 +107,9 @@ class SparseCholesky:
         """Become the factor of another matrix with the same sparsity pattern; return True if done.
 
         lower: its lower triangle as sorted CSC float64 (``lower_triangle``). cvxopt keeps its symbolic
-        analysis and redoes only the numeric factorisation, so a second system of the same pattern
-        needs no second factor beside the first. Returns False, changing nothing, where the backend
+        analysis and redoes only the numeric factorisation (through ``nogil_solve``, so that other
+        threads run meanwhile, where it is available), so a second system of the same pattern needs no
+        second factor beside the first. Returns False, changing nothing, where the backend
         is not cvxopt or the pattern differs (factor it anew then). Raises ``ValueError`` if the
         matrix is not positive definite; the factor is unusable then.
         """
@@ -122,7 +123,11 @@ class SparseCholesky:
             return False
         try:
             self._triplets.V = _cvxopt_matrix(np.ascontiguousarray(lower.data, dtype=np.float64))
-            _cvxopt_cholmod.numeric(self._triplets, self._factor)
+            refactored = nogil_solve.factorize(self._factor, lower)  # other threads run meanwhile
+            if refactored is None:
+                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+            elif not refactored:
+                raise ValueError(NOT_POSITIVE_DEFINITE)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
         diagonal_at = _diagonal_positions(lower)

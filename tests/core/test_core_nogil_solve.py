@@ -11,7 +11,7 @@ from cvxopt import cholmod
 from cvxopt import matrix as cvxopt_matrix
 
 from deform_addon.core import nogil_solve
-from deform_addon.core.solver import SparseCholesky
+from deform_addon.core.solver import SparseCholesky, lower_triangle
 
 pytestmark = pytest.mark.skipif(
     sys.platform == "win32", reason="cvxopt's Windows wheel links CHOLMOD into its module, so cvxopt solves there"
@@ -80,3 +80,12 @@ def test_threads_one_after_the_other_each_solve_and_free_their_work_space():
     assert len(solutions) == 20
     for solution in solutions:
         np.testing.assert_array_equal(solution, solutions[0])
+
+
+def test_a_refactor_for_values_of_its_pattern_solves_them_and_refuses_an_indefinite_matrix():
+    factor = SparseCholesky(grid_laplacian(20, 0.01), "cvxopt")
+    right = np.arange(400.0)
+    assert factor.refactor_values(lower_triangle(grid_laplacian(20, 2.0)))
+    np.testing.assert_allclose(grid_laplacian(20, 2.0) @ factor.solve(right), right, atol=1e-9)
+    with pytest.raises(ValueError, match="not positive definite"):
+        factor.refactor_values(lower_triangle(grid_laplacian(20, -7.0)))
