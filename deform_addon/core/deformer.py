@@ -21,6 +21,7 @@ Two options go past the course, both off by default (then the method is the cour
 
 import threading
 import time
+from functools import partial
 
 import igl
 import numpy as np
@@ -32,6 +33,7 @@ from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
 from .details import Details
+from .parallel import Beside
 from .rotations import blended_rotations, quaternion_product
 from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
@@ -153,6 +155,8 @@ class Deformer:
         self._compact = compact
         self._compact_faces = compact[good_faces]
         self._operators = mesh_operators(self._rest[self._solvable], self._compact_faces)
+        self._triangle_weights = None  # S's half cotangents by corner, (m_s, 3), built with the first rigid system
+        self._weights_lock = threading.Lock()
         self._energy = self._operators.energy
         self._part = vertex_components(n, good_faces)
         self._edge_i, self._edge_j = directed_edges(n, self.triangles)
@@ -197,8 +201,41 @@ class Deformer:
         if len(empty):
             warnings.append(f"Handles {empty.tolist()} have no vertex; their transforms have no effect.")
 
-        report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
         self.timings["detail size"] = 0.0
+        # With Rigid rotations the rigid system is built beside the bind's factorisations (they
+        # release the interpreter lock) and takes the bind's factor once the basis is done with it.
+        handover, rigid_build = _Handover(), None
+        if self.rotations == "rigid" and len(free):
+
+            def rigid_factor(matrix):
+                return self._factor_rigid(matrix, handover.take(), warnings)
+
+            rigid_build = Beside(
+                partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
+            )
+        try:
+            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover)
+            self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t)
+        except BaseException:
+            handover.close()  # the build waiting for the bind's factor ends (it is not needed), and is waited for
+            if rigid_build is not None:
+                rigid_build.wait()
+            raise
+        self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
+        if rigid_build is not None:
+            self._rigid["rest"] = rigid_build.result()
+        if progress:
+            progress(1.0)
+        self.timings["bind"] = time.perf_counter() - started
+
+    def _bind_factor(self, free, constrained, ids, n_handles, warnings, progress, handover):
+        """Factor ``A_ff`` (with the detail size's pull first) and solve the basis; return ``phi_t``,
+        ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
+
+        The factor goes to ``handover`` when the basis is done with it, where the rigid steps can
+        refactor it (``REFACTOR_ABOVE``), else None.
+        """
+        report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
         if len(free):
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
@@ -221,7 +258,7 @@ class Deformer:
             # pattern), so that no second factor of that fill is ever alive beside it.
             above = REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK
             large = len(free) >= above and factor.backend == "cvxopt"
-            self._reusable_factor = factor if self.rotations == "rigid" and large else None
+            handover.give(factor if self.rotations == "rigid" and large else None)
             del factor
             if pull is not None:
                 identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
@@ -229,7 +266,10 @@ class Deformer:
         else:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
+        return phi_t
 
+    def _finish_rebind(self, ids, n_handles, free, constrained, is_handle, warnings, phi_t):
+        """Lay out the moves for the new handles and encode the details in the new basis."""
         order = np.argsort(ids[is_handle], kind="stable")
         handle_vertices = np.flatnonzero(is_handle)[order]
         self._handle_vertices = handle_vertices
@@ -238,18 +278,10 @@ class Deformer:
         self._free = free
         self._constrained = constrained
         self._lay_out_moves(free, handle_vertices, constrained)
-        self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
-        self._triangle_weights = None  # S's half cotangents by corner, (m_s, 3), built with the first
         self.handle_ids = ids
         self.n_handles = n_handles
         self.warnings = warnings
         self._encode_details(phi_t)
-        if self.rotations == "rigid" and len(free):
-            self._rigid_system("rest")
-        self._reusable_factor = None
-        if progress:
-            progress(1.0)
-        self.timings["bind"] = time.perf_counter() - started
 
     def _lay_out_moves(self, free, handle_vertices, constrained):
         """Order the columns of a move's work arrays: the free vertices, the handles', then the rest.
@@ -380,17 +412,19 @@ class Deformer:
         own = self._own_handle_rotations(self._handle_rotations(transforms))
         return blended_rotations(transforms, self._phi_t[3::4]), own
 
-    def _factor_rigid(self, matrix):
-        """Return the factor of the rigid steps' ``(n_f, n_f)`` system: the bind's factor refactored
-        where the bind kept it (``REFACTOR_ABOVE``) and the pattern is the same, else a new one."""
-        reusable, self._reusable_factor = getattr(self, "_reusable_factor", None), None
+    def _factor_rigid(self, matrix, reusable=None, warnings=None):
+        """Return the factor of the rigid steps' ``(n_f, n_f)`` system: ``reusable`` (the bind's factor,
+        where it kept it: ``REFACTOR_ABOVE``) refactored if the pattern is the same, else a new one.
+        warnings: where a regularisation is told (the deformer's by default)."""
         if reusable is not None:
             try:
                 if reusable.refactor_values(lower_triangle(matrix)):
                     return reusable
             except ValueError:
                 pass  # factored anew below, with the fallback
-        return _factor_with_fallback(matrix, self.warnings, backend=SOLVE_HEAVY_BACKEND)
+        return _factor_with_fallback(
+            matrix, self.warnings if warnings is None else warnings, backend=SOLVE_HEAVY_BACKEND
+        )
 
     def rigid_steps(self, transforms):
         """Return a ``RigidSteps``: the Rigid result for ``(H, 4, 4)`` transforms, a step at a time."""
@@ -402,31 +436,37 @@ class Deformer:
         Both share one factor of the cotangent Laplacian of S, and its weights: S's cotangents.
         """
         if surface not in self._rigid:
-            started = time.perf_counter()
-            shape_t = self._rest_t if surface == "rest" else self._smooth_rest_t
             shared = next(iter(self._rigid.values()), None)
-            if self._triangle_weights is None:
-                self._triangle_weights = igl.cotmatrix_entries(self._rest[self._solvable], self._compact_faces)
-            self._rigid[surface] = RigidRefinement(
-                self._operators.cotangent,
-                self._compact_faces,
-                self._triangle_weights,
-                np.ascontiguousarray(shape_t[:, self._solvable], dtype=np.float64),
-                self._compact[self._free],
-                self._compact[self._constrained],
-                shared.factor if shared is not None else self._factor_rigid,
-                mass=self._operators.mass,
-                smoothness=self.rigid_smoothness,
-                coarse=self._coarse_request(),
+            factor = shared.factor if shared is not None else self._factor_rigid
+            self._rigid[surface] = self._build_rigid(
+                surface, self._free, self._constrained, self.handle_ids, self.n_handles, factor, self.warnings
             )
-            self.timings[f"rigid {surface}"] = time.perf_counter() - started
         return self._rigid[surface]
 
-    def _coarse_request(self):
-        """Return ``RigidRefinement``'s coarse argument: None below ``COARSE_ABOVE`` free vertices."""
-        if len(self._free) < COARSE_ABOVE:
-            return None
-        return self.handle_ids[self._constrained], self.n_handles, CLUSTERS
+    def _build_rigid(self, surface, free, constrained, handle_ids, n_handles, factor, warnings):
+        """Return a new ``RigidRefinement`` of ``surface`` for the free and constrained vertices
+        ``(n_f,)``, ``(n_c,)`` of ``(n,)`` handle ids over H handles; factor: as for it (a callable
+        or a factor); warnings: the list a regularised factor tells."""
+        started = time.perf_counter()
+        shape_t = self._rest_t if surface == "rest" else self._smooth_rest_t
+        with self._weights_lock:
+            if self._triangle_weights is None:
+                self._triangle_weights = igl.cotmatrix_entries(self._rest[self._solvable], self._compact_faces)
+        coarse = None if len(free) < COARSE_ABOVE else (handle_ids[constrained], n_handles, CLUSTERS)
+        refinement = RigidRefinement(
+            self._operators.cotangent,
+            self._compact_faces,
+            self._triangle_weights,
+            np.ascontiguousarray(shape_t[:, self._solvable], dtype=np.float64),
+            self._compact[free],
+            self._compact[constrained],
+            factor,
+            mass=self._operators.mass,
+            smoothness=self.rigid_smoothness,
+            coarse=coarse,
+        )
+        self.timings[f"rigid {surface}"] = time.perf_counter() - started
+        return refinement
 
     def smooth_surface(self, transforms, *, rotations=None):
         """Return B', ``(n, 3)`` (read-only), for ``(H, 4, 4)`` handle transforms, without the details.
@@ -652,6 +692,32 @@ def _checked_rotations(rotations):
     if rotations not in ROTATIONS:
         raise ValueError(f"Unknown rotations {rotations!r}; choose one of {', '.join(ROTATIONS)}.")
     return rotations
+
+
+class _Handover:
+    """The bind's factor, handed to the rigid build beside the bind once the basis is done with it."""
+
+    def __init__(self):
+        self._ready = threading.Event()
+        self._factor = None
+        self._given = False
+
+    def give(self, factor):
+        """Hand over ``factor`` (a ``SparseCholesky`` the rigid steps may refactor, or None)."""
+        self._factor, self._given = factor, True
+        self._ready.set()
+
+    def close(self):
+        """End the handover: a build still waiting gets what was given, or fails if nothing was."""
+        self._ready.set()
+
+    def take(self):
+        """Wait for the handover; return the factor given (once). Raises ``ValueError`` if the bind failed."""
+        self._ready.wait()
+        if not self._given:
+            raise ValueError("The bind failed, so its rigid system is not needed.")
+        factor, self._factor = self._factor, None
+        return factor
 
 
 def _factor_with_fallback(matrix, warnings, backend=None, lower=False, diagonal=None):

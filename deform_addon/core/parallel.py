@@ -84,9 +84,13 @@ class Beside:
         except BaseException as error:  # raised again in the caller's thread by result()
             self._outcome = (None, error)
 
+    def wait(self):
+        """Wait for the call, whatever it returns or raises."""
+        self._thread.join()
+
     def result(self):
         """Wait for the call; return what it returned, or raise what it raised."""
-        self._thread.join()
+        self.wait()
         value, error = self._outcome
         if error is not None:
             raise error

@@ -93,7 +93,7 @@ class SparseCholesky:
                 values = np.array(self._triplets.V).ravel()
                 values[self._diagonal_at] = new_diagonal
                 self._triplets.V = _cvxopt_matrix(values)
-                _cvxopt_cholmod.numeric(self._triplets, self._factor)
+                _cvxopt_numeric(self._triplets, self._factor)
                 return
             self._lower.data[self._diagonal_at] = new_diagonal
             if self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
@@ -107,9 +107,8 @@ class SparseCholesky:
         """Become the factor of another matrix with the same sparsity pattern; return True if done.
 
         lower: its lower triangle as sorted CSC float64 (``lower_triangle``). cvxopt keeps its symbolic
-        analysis and redoes only the numeric factorisation (through ``nogil_solve``, so that other
-        threads run meanwhile, where it is available), so a second system of the same pattern needs no
-        second factor beside the first. Returns False, changing nothing, where the backend
+        analysis and redoes only the numeric factorisation (``_cvxopt_numeric``), so a second system of
+        the same pattern needs no second factor beside the first. Returns False, changing nothing, where the backend
         is not cvxopt or the pattern differs (factor it anew then). Raises ``ValueError`` if the
         matrix is not positive definite; the factor is unusable then.
         """
@@ -123,11 +122,7 @@ class SparseCholesky:
             return False
         try:
             self._triplets.V = _cvxopt_matrix(np.ascontiguousarray(lower.data, dtype=np.float64))
-            refactored = nogil_solve.factorize(self._factor, lower)  # other threads run meanwhile
-            if refactored is None:
-                _cvxopt_cholmod.numeric(self._triplets, self._factor)
-            elif not refactored:
-                raise ValueError(NOT_POSITIVE_DEFINITE)
+            _cvxopt_numeric(self._triplets, self._factor)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
         diagonal_at = _diagonal_positions(lower)
@@ -221,5 +216,21 @@ def _cvxopt_factor(lower):
     """Return ``(triplets, factor)``: ``lower`` (sorted CSC) as cvxopt's matrix, and CHOLMOD's factor of it."""
     triplets = _cvxopt_triplets(lower)
     factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
-    _cvxopt_cholmod.numeric(triplets, factor)
+    _cvxopt_numeric(triplets, factor)
     return triplets, factor
+
+
+def _cvxopt_numeric(triplets, factor):
+    """Refactor ``factor`` for the values of ``triplets`` (a cvxopt matrix of its pattern, lower triangle).
+
+    Through ``nogil_solve`` where it is available, so that other threads run meanwhile (the rigid
+    system of a large mesh is built beside the bind's factorisations), else cvxopt's own. Raises
+    ``ArithmeticError`` if the matrix is not positive definite.
+    """
+    starts, rows, values = (np.asarray(part).ravel() for part in triplets.CCS)
+    lower = sp.csc_matrix((values, rows, starts), shape=triplets.size)
+    refactored = nogil_solve.factorize(factor, lower)
+    if refactored is None:
+        _cvxopt_cholmod.numeric(triplets, factor)
+    elif not refactored:
+        raise ArithmeticError(NOT_POSITIVE_DEFINITE)

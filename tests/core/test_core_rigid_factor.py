@@ -1,5 +1,7 @@
 """The rigid steps of a large mesh refactor the bind's factor instead of keeping a second one."""
 
+import threading
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -52,3 +54,25 @@ def test_where_solves_hold_the_lock_a_mid_sized_mesh_keeps_cholespys_faster_solv
     monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
     assert deformer._rigid_system("rest").factor.backend == deformer_module.SOLVE_HEAVY_BACKEND
+
+
+def test_a_rebind_that_fails_while_its_rigid_system_is_built_beside_it_ends_and_keeps_the_old_binding(
+    monkeypatch,
+):
+    """The rigid system is built on a thread beside the bind's factorisations and waits for the bind's
+    factor: a bind that fails before handing it over must not leave that thread waiting, nor a half
+    binding behind."""
+    case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=24)
+    monkeypatch.setattr(deformer_module, "REFACTOR_ABOVE", 0)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    before = deformer.deform(case.pose).copy()
+
+    def interrupted(done):
+        if 0.1 < done < 1.0:
+            raise RuntimeError("stopped by the progress callback")
+
+    fewer = np.where(case.handle_ids == 1, -1, case.handle_ids)
+    with pytest.raises(RuntimeError, match="stopped"):
+        deformer.rebind(fewer, progress=interrupted)
+    assert not [thread for thread in threading.enumerate() if thread.name == "detail_deform_beside"]
+    np.testing.assert_array_equal(deformer.deform(case.pose), before)
