@@ -59,11 +59,11 @@ RIGID_SMOOTHNESS = 0.1
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
-#: their system, instead of a factor of their own: memory and bind time matter more there than the
-#: faster solves of cholespy, and cvxopt's solves release the interpreter lock (``nogil_solve``)
-#: where cholespy's hold it, for about 50 ms at 160k free vertices and more on larger meshes: a
-#: drag's solves beside Blender would stop its main thread that long.
-REFACTOR_ABOVE = 200_000
+#: their system, instead of a factor of their own: cvxopt's solves release the interpreter lock
+#: (``nogil_solve``) where cholespy's hold it, for 50 to 80 ms at 160k free vertices and more on
+#: larger meshes (a drag's solves beside Blender would stop its main thread that long), and the
+#: refactor is quicker than cholespy's factor and needs no second one; cholespy's solves are faster.
+REFACTOR_ABOVE = 100_000
 
 #: ``REFACTOR_ABOVE`` where cvxopt's solves cannot release the lock (cvxopt's Windows wheel): its own
 #: solve, a column at a time, would hold it longer than cholespy's does, up to about this size.

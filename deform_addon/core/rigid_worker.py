@@ -19,7 +19,8 @@ The work runs on a thread of its own, started when a pose is posted and ended wh
 to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
 loops release the interpreter lock, and so do the solves of cvxopt's factors (``nogil_solve``);
 cholespy's, which the rigid steps of meshes under ``deformer.REFACTOR_ABOVE`` free vertices use, do
-not, so the caller's thread can still wait for up to one of those at a time.
+not, so the caller's thread can still wait for up to one of those at a time; on meshes that small
+they are short.
 """
 
 import threading
