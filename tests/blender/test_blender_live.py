@@ -54,6 +54,19 @@ def settle(session, now, glue):
     raise AssertionError("the full Rigid result never came")
 
 
+def run_settle_timer(follow, ob, glue, attempts, poll=None):
+    """Run Follow Empties' settle timer as Blender would until it is done; each wait it asks for
+    meanwhile must be ``poll`` where given."""
+    for _ in range(attempts):
+        wait = follow.settle()
+        if wait is None:
+            return
+        if poll is not None:
+            assert wait == poll
+        worker_of(ob, glue).wait(timeout=5)
+    raise AssertionError("the settle timer never finished")
+
+
 def test_confirm_keeps_the_result_in_the_selected_rotations(scene_with_handle, glue):
     ob, empty, vertices = scene_with_handle
     ob.detail_deform.rotations = "LINEAR"
@@ -172,14 +185,7 @@ def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_wit
     try:
         assert follow.settle() == pytest.approx(glue.live_policy.SETTLE_SECONDS - 0.1)  # the timer waits on
         now[0] += glue.live_policy.SETTLE_SECONDS
-        for _ in range(200):  # the timer looks again while the full result is computed
-            wait = follow.settle()
-            if wait is None:
-                break
-            assert wait == follow.POLL_SECONDS
-            worker_of(ob, glue).wait(timeout=5)
-        else:
-            raise AssertionError("the settle timer never finished")
+        run_settle_timer(follow, ob, glue, 200, poll=follow.POLL_SECONDS)  # it looks again while computed
     finally:
         follow.stop()
     settled = positions(ob)
@@ -215,12 +221,7 @@ def test_viewport_playback_follows_beside_the_frames_and_settles_to_the_update_r
         scene.frame_set(12)  # the same frame again writes what it finished
         assert binding.shown[2] in ("linear", glue.live_policy.PREVIEW)  # its answers, not the full result
         now[0] += glue.live_policy.SETTLE_SECONDS
-        for _ in range(400):  # the timer, as it would run after playback stops
-            if follow.settle() is None:
-                break
-            worker_of(ob, glue).wait(timeout=5)
-        else:
-            raise AssertionError("the settle timer never finished")
+        run_settle_timer(follow, ob, glue, 400)  # as it would run after playback stops
     finally:
         follow.stop()
     settled = positions(ob)
