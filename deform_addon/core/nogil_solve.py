@@ -1,16 +1,17 @@
-"""CHOLMOD's solve and numeric factorisation of a cvxopt factor, called so that they release the
-interpreter lock.
+"""CHOLMOD's symbolic analysis, numeric factorisation and solve of a cvxopt factor, called so that they
+release the interpreter lock.
 
 cvxopt's own ``cholmod.solve`` holds Python's interpreter lock for the whole solve, and one column at
 a time: on a worker thread, a 1M-vertex solve then stops Blender's main thread for over half a
 second. Called through ``ctypes`` (which releases the lock around a foreign call), the same
 ``cholmod_l_solve`` of the same library, on the same factor, solves every column at once while the
 main thread runs on. ``cholmod_l_factorize`` likewise refactors a factor for new values while the
-caller's other threads build what does not need it. The library is the one cvxopt loaded (the
-symbols are looked up through its extension module, or in the shared libraries shipped beside it);
-where none exports them (cvxopt's Windows wheel links CHOLMOD into its module), ``available`` is
-False and the caller keeps cvxopt's own calls. A small system is refactored and solved both ways
-once, on first use, before this path is trusted.
+caller's other threads build what does not need it, and ``cholmod_l_analyze`` makes the symbolic
+analysis (the fill-reducing ordering) of a new one, handed to cvxopt in a factor object of its own.
+The library is the one cvxopt loaded (the symbols are looked up through its extension module, or in
+the shared libraries shipped beside it); where none exports them (cvxopt's Windows wheel links
+CHOLMOD into its module), ``available`` is False and the caller keeps cvxopt's own calls. A small
+system is analysed, refactored and solved both ways once, on first use, before this path is trusted.
 """
 
 import ctypes
@@ -33,6 +34,14 @@ _SOLVE_A, _REAL, _DOUBLE, _LONG, _LOWER = 0, 1, 0, 2, -1
 
 #: Bytes set aside for a ``cholmod_common`` (its size differs between CHOLMOD versions; all are smaller).
 _COMMON_BYTES = 1 << 16
+
+#: The first fields of ``cholmod_common`` (the same in versions 3 to 5) as ``cholmod_l_start`` sets
+#: them: dbound, grow0, grow1, grow2, maxrank, supernodal_switch, then ``supernodal`` (CHOLMOD_AUTO).
+#: cvxopt analyses with ``supernodal`` at 2 (always supernodal); this path does the same where the
+#: fields read as expected, so its factors are cvxopt's to the bit.
+_COMMON_HEAD = ctypes.c_double * 3
+_COMMON_HEAD_DEFAULTS = ((0.0, 1.2, 1.2), (5, 8), 40.0, 1)
+_SUPERNODAL = 2
 
 
 class _Dense(ctypes.Structure):
@@ -93,13 +102,16 @@ def _load_library():
             library = ctypes.CDLL(path)
             solve, free = library.cholmod_l_solve, library.cholmod_l_free_dense
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
-            factorize = library.cholmod_l_factorize
+            factorize, analyze = library.cholmod_l_factorize, library.cholmod_l_analyze
+            free_factor = library.cholmod_l_free_factor
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
             function.argtypes, function.restype = [ctypes.c_void_p], ctypes.c_int
         factorize.argtypes = [ctypes.POINTER(_Sparse), ctypes.c_void_p, ctypes.c_void_p]
         factorize.restype = ctypes.c_int
+        analyze.argtypes, analyze.restype = [ctypes.POINTER(_Sparse), ctypes.c_void_p], ctypes.c_void_p
+        free_factor.argtypes, free_factor.restype = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p], ctypes.c_int
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
@@ -115,6 +127,7 @@ class _Common:
         self._library = library
         self.buffer = ctypes.create_string_buffer(_COMMON_BYTES)
         library.cholmod_l_start(self.buffer)
+        self.analyses_as_cvxopt = _set_supernodal(self.buffer)
 
     def __del__(self):
         try:
@@ -123,18 +136,38 @@ class _Common:
             pass
 
 
-def _common(library):
-    """Return this thread's started ``cholmod_common`` (a buffer)."""
+def _set_supernodal(buffer):
+    """Set a started ``cholmod_common`` to supernodal analyses, as cvxopt's; return False (leaving it as
+    it is) if its first fields are not where this module expects them."""
+    doubles = _COMMON_HEAD.from_buffer(buffer)
+    sizes = (ctypes.c_size_t * 2).from_buffer(buffer, ctypes.sizeof(_COMMON_HEAD))
+    switch = ctypes.c_double.from_buffer(buffer, ctypes.sizeof(_COMMON_HEAD) + ctypes.sizeof(sizes))
+    supernodal = ctypes.c_int.from_buffer(buffer, ctypes.sizeof(_COMMON_HEAD) + ctypes.sizeof(sizes) + 8)
+    if (tuple(doubles), tuple(sizes), switch.value, supernodal.value) != _COMMON_HEAD_DEFAULTS:
+        return False
+    supernodal.value = _SUPERNODAL
+    return True
+
+
+def _thread_common(library):
+    """Return this thread's started ``_Common``."""
     common = getattr(_per_thread, "common", None)
     if common is None:
         common = _per_thread.common = _Common(library)
-    return common.buffer
+    return common
+
+
+def _common(library):
+    """Return this thread's started ``cholmod_common`` (a buffer)."""
+    return _thread_common(library).buffer
 
 
 _get_name = ctypes.pythonapi.PyCapsule_GetName
 _get_name.argtypes, _get_name.restype = [ctypes.py_object], ctypes.c_char_p
 _get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
 _get_pointer.argtypes, _get_pointer.restype = [ctypes.py_object, ctypes.c_char_p], ctypes.c_void_p
+_set_pointer = ctypes.pythonapi.PyCapsule_SetPointer
+_set_pointer.argtypes, _set_pointer.restype = [ctypes.py_object, ctypes.c_void_p], ctypes.c_int
 
 
 def _solve_with(library, factor, right_sides):
@@ -159,8 +192,9 @@ def _factor_pointer(factor):
     return _get_pointer(factor, _get_name(factor))
 
 
-def _factorize_with(library, factor, lower):
-    """Refactor ``factor`` for ``lower``'s values; return False if it is not positive definite."""
+def _as_cholmod(lower):
+    """Return ``(matrix, arrays)``: a ``_Sparse`` that views ``lower`` (sorted lower-triangular CSC) and
+    the arrays it points into (keep them while it is used)."""
     starts = np.ascontiguousarray(lower.indptr, dtype=np.int64)
     rows = np.ascontiguousarray(lower.indices, dtype=np.int64)
     values = np.ascontiguousarray(lower.data, dtype=np.float64)
@@ -169,6 +203,35 @@ def _factorize_with(library, factor, lower):
         size, size, lower.nnz, starts.ctypes.data, rows.ctypes.data, None, values.ctypes.data, None,
         _LOWER, _LONG, _REAL, _DOUBLE, 1, 1,
     )  # fmt: skip
+    return matrix, (starts, rows, values)
+
+
+def _analyze_with(library, lower):
+    """Return a cvxopt factor object holding CHOLMOD's symbolic analysis of ``lower``, or None.
+
+    CHOLMOD analyses without the interpreter lock; the result is handed to cvxopt in the factor object
+    of a one-by-one analysis of its own, whose factor is freed here (cvxopt frees the new one with
+    the object, from the same library).
+    """
+    common = _thread_common(library)
+    if not common.analyses_as_cvxopt:
+        return None
+    matrix, _arrays = _as_cholmod(lower)
+    analysed = library.cholmod_l_analyze(ctypes.byref(matrix), common.buffer)
+    if not analysed:
+        return None
+    first = _cvxopt_matrix(np.zeros(1, np.intp))
+    one = _cvxopt_spmatrix(_cvxopt_matrix([1.0]), first, first)
+    holder = _cvxopt_cholmod.symbolic(one, uplo="L")
+    own = ctypes.c_void_p(_factor_pointer(holder))
+    _set_pointer(holder, analysed)
+    library.cholmod_l_free_factor(ctypes.byref(own), common.buffer)
+    return holder
+
+
+def _factorize_with(library, factor, lower):
+    """Refactor ``factor`` for ``lower``'s values; return False if it is not positive definite."""
+    matrix, _arrays = _as_cholmod(lower)
     pointer = _factor_pointer(factor)
     if not library.cholmod_l_factorize(ctypes.byref(matrix), pointer, _common(library)):
         return False
@@ -200,7 +263,15 @@ def _passes_check(library):
     lower.sort_indices()
     lower.data *= 2.0  # twice the matrix: half the solution
     refactored = _factorize_with(library, factor, lower) and _solve_with(library, factor, right)
-    return refactored is not None and np.allclose(2.0 * refactored, np.array(expected), rtol=1e-12, atol=1e-14)
+    if refactored is None or not np.allclose(2.0 * refactored, np.array(expected), rtol=1e-12, atol=1e-14):
+        return False
+    analysed = _analyze_with(library, lower)
+    if analysed is None:  # the analysis stays cvxopt's (holding the lock); the rest of this path holds
+        return True
+    solved = _factorize_with(library, analysed, lower) and _solve_with(library, analysed, right)
+    if solved is None or not np.array_equal(solved, refactored):
+        _state["analyze"] = False
+    return True
 
 
 def available():
@@ -211,6 +282,17 @@ def available():
             _state["library"] = library
             _state["checked"] = library is not None and _passes_check(library)
         return _state["checked"]
+
+
+def analyze(lower):
+    """Return a cvxopt CHOLMOD factor of ``lower``'s pattern, symbolic only (``cholmod.symbolic``'s),
+    or None where this path is not ``available`` (the caller then analyses with cvxopt itself).
+
+    lower: sorted lower-triangular CSC, the matrix's pattern. The interpreter lock is released meanwhile.
+    """
+    if not available() or not _state.get("analyze", True):
+        return None
+    return _analyze_with(_state["library"], lower)
 
 
 def factorize(factor, lower):

@@ -134,12 +134,12 @@ class SparseCholesky:
         """Return ``X`` with ``matrix @ X = right_sides``, an ``(n,)`` or ``(n, k)`` float64 array.
 
         right_sides: ``(n,)`` or ``(n, k)``, dense or (for ``(n, k)``) scipy sparse. A cvxopt factor
-        solves a dense right side through ``nogil_solve`` (all columns at once, and other threads run
+        solves any right side through ``nogil_solve`` (all columns at once, and other threads run
         meanwhile); where that is not available, cvxopt solves one column of a dense right side at
         a time, but a sparse one in blocks of four (CHOLMOD's ``cholmod_spsolve``), which is faster
         per column, so several columns go that way.
         """
-        if sp.issparse(right_sides) and self.backend == "cvxopt":
+        if sp.issparse(right_sides) and self.backend == "cvxopt" and not nogil_solve.available():
             columns = _cvxopt_triplets(right_sides.astype(np.float64))
             return _cvxopt_solve_columns(self._factor, columns, right_sides.shape)
         b = right_sides.toarray() if sp.issparse(right_sides) else np.asarray(right_sides, dtype=np.float64)
@@ -215,7 +215,9 @@ def _cvxopt_triplets(matrix):
 def _cvxopt_factor(lower):
     """Return ``(triplets, factor)``: ``lower`` (sorted CSC) as cvxopt's matrix, and CHOLMOD's factor of it."""
     triplets = _cvxopt_triplets(lower)
-    factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
+    factor = nogil_solve.analyze(lower)  # beside other threads where it can
+    if factor is None:
+        factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
     _cvxopt_numeric(triplets, factor)
     return triplets, factor
 

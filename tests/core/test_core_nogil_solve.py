@@ -1,4 +1,4 @@
-"""A cvxopt factor's solve releases the interpreter lock, and gives cvxopt's own solution."""
+"""A cvxopt factor's analysis, refactor and solve release the interpreter lock, and give cvxopt's own results."""
 
 import sys
 import threading
@@ -9,6 +9,7 @@ import pytest
 import scipy.sparse as sp
 from cvxopt import cholmod
 from cvxopt import matrix as cvxopt_matrix
+from cvxopt import spmatrix as cvxopt_spmatrix
 
 from deform_addon.core import nogil_solve
 from deform_addon.core.solver import SparseCholesky, lower_triangle
@@ -55,16 +56,21 @@ def test_another_thread_runs_while_a_large_system_is_solved():
     started = time.perf_counter()
     factor.solve(right)
     one_solve = time.perf_counter() - started
-    solving = threading.Thread(target=lambda: [factor.solve(right) for _ in range(5)])
+    assert longest_wait_beside(lambda: [factor.solve(right) for _ in range(5)]) < 0.5 * one_solve
+
+
+def longest_wait_beside(call):
+    """Run ``call`` on another thread; return the longest this thread waited meanwhile (seconds)."""
+    beside = threading.Thread(target=call)
     gaps, last = [], time.perf_counter()
-    solving.start()
-    while solving.is_alive():
+    beside.start()
+    while beside.is_alive():
         sum(range(200))
         now = time.perf_counter()
         gaps.append(now - last)
         last = now
-    solving.join()
-    assert max(gaps) < 0.5 * one_solve
+    beside.join()
+    return max(gaps)
 
 
 def test_threads_one_after_the_other_each_solve_and_free_their_work_space():
@@ -89,3 +95,31 @@ def test_a_refactor_for_values_of_its_pattern_solves_them_and_refuses_an_indefin
     np.testing.assert_allclose(grid_laplacian(20, 2.0) @ factor.solve(right), right, atol=1e-9)
     with pytest.raises(ValueError, match="not positive definite"):
         factor.refactor_values(lower_triangle(grid_laplacian(20, -7.0)))
+
+
+def test_its_symbolic_analysis_is_cvxopts_and_cvxopt_factors_and_solves_with_it():
+    matrix = grid_laplacian(25, 0.01)
+    lower = lower_triangle(matrix)
+    analysed = nogil_solve.analyze(lower)
+    triplets = cvxopt_spmatrix(cvxopt_matrix(lower.data), cvxopt_matrix(lower.tocoo().row.astype(np.intp)),
+                               cvxopt_matrix(lower.tocoo().col.astype(np.intp)), lower.shape)  # fmt: skip
+    own = cholmod.symbolic(triplets, uplo="L")
+    for factor in (analysed, own):
+        cholmod.numeric(triplets, factor)  # cvxopt's own calls take the factor handed over
+    right = np.random.default_rng(2).normal(size=(matrix.shape[0], 2))
+    solutions = []
+    for factor in (analysed, own):
+        solution = cvxopt_matrix(np.asfortranarray(right))
+        cholmod.solve(factor, solution)
+        solutions.append(np.array(solution))
+    np.testing.assert_array_equal(solutions[0], solutions[1])  # the same ordering and factor, to the bit
+    np.testing.assert_allclose(matrix @ solutions[0], right, atol=1e-9)
+
+
+def test_another_thread_runs_while_a_large_system_is_analysed():
+    """A large bind's symbolic analysis (its fill-reducing ordering) runs beside the main thread too."""
+    lower = lower_triangle(grid_laplacian(300, 1e-3))
+    started = time.perf_counter()
+    nogil_solve.analyze(lower)
+    one_analysis = time.perf_counter() - started
+    assert longest_wait_beside(lambda: [nogil_solve.analyze(lower) for _ in range(3)]) < 0.5 * one_analysis
