@@ -18,10 +18,15 @@ session's first drag loads the compiled loops. Measured:
 - the time from rest to the full result, and, for comparison, one Update (``detail_deform_update``):
   what the main thread spent before this policy, when the rigid result was computed on it.
 
+Then the scenes of ``REOPENED`` are bound with Follow Empties on, saved, opened again and dragged at
+once (``reopened``): the longest block while their bindings are rebuilt beside Blender.
+
 Outputs in ``--out``: ``live.md`` and ``live.json``.
 """
 
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +38,9 @@ from .meshes import bumpy_grid, lift_transforms, strip_handles
 from .real_cases import real_cases
 
 TICK_SECONDS = 1 / 30
+
+#: The scenes also dragged right after their file is opened again (``reopened``).
+REOPENED = ("armadillo, hand pulled up", "bumpy grid 160k", "bumpy grid 1000k")
 
 
 def scenes():
@@ -112,6 +120,78 @@ def drag(case, ticks):
     }
 
 
+def reopened(case, ticks, folder):
+    """Bind one scene with Follow Empties on, save the file, open it again and drag at once, as the
+    viewport would (``follow_empties.update_followers`` with the live policy); return its row.
+
+    The bindings of a file just opened are rebuilt beside Blender (``binding.prepare``): measured, the
+    main thread's longest block from the first tick until the full Rigid result shows, and how long
+    after the file opened the mesh first followed. Before, the first tick bound on the spot (about the
+    Bind operator's time, ``bind_s``).
+    """
+    bpy = measure.bpy
+    follow, live_policy = blender_session.glue("follow_empties"), blender_session.glue("live_policy")
+    cache = blender_session.glue("cache")
+    name = f"reopened {case.n_vertices}"
+    ob, empties, binds = measure.rigged_object(case, name)
+    for h in range(case.n_handles):
+        item = ob.detail_deform.handles.add()
+        item.vertex_group, item.empty = f"handle {h}", empties[h]
+    measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
+    bind_s = ob.detail_deform.bind_time
+    ob.detail_deform.follow_empties = True
+    empty_names = [None if empty is None else empty.name for empty in empties]
+    path = str(folder / "reopened.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    opened = time.perf_counter()
+    ob = bpy.data.objects[name]
+    empties = [None if empty is None else bpy.data.objects[empty] for empty in empty_names]
+    now = [0.0]
+    clock, follow.clock = follow.clock, lambda: now[0]
+    blocks, followed_s = [], None
+    try:
+        for k in range(1, ticks + 1):
+            # no depsgraph evaluation: background Blender's own handlers would wait for the binding
+            measure.pose_empties(empties, binds, case.transforms(k / ticks))
+            started = time.perf_counter()
+            follow.update_followers(bpy.context.scene, preview=True)
+            ticked = time.perf_counter() - started
+            now[0] += TICK_SECONDS
+            slept = time.perf_counter()
+            time.sleep(TICK_SECONDS)
+            blocks.append(ticked + max(0.0, time.perf_counter() - slept - TICK_SECONDS))
+        now[0] += live_policy.SETTLE_SECONDS
+        while True:  # the settle timer, as Blender runs it, until the full result shows
+            started = time.perf_counter()
+            wait = follow.settle()
+            blocks.append(time.perf_counter() - started)
+            binding = cache.get(ob)
+            if followed_s is None and binding is not None and binding.shown is not None:
+                followed_s = time.perf_counter() - opened
+            if wait is None and binding is not None and binding.shown is not None and binding.shown[2] == "rigid":
+                break
+            if time.perf_counter() - opened > 600:
+                raise RuntimeError(f"{case.mesh}: the reopened file's mesh did not follow within 600 s")
+            time.sleep(0.01)
+            now[0] += 0.01
+    finally:
+        follow.clock = clock
+        follow.stop()
+    final = measure.evaluated_positions(ob).astype(np.float64)
+    measure.run_operator(bpy.ops.object.detail_deform_update, ob)
+    exact = bool(np.array_equal(final, measure.evaluated_positions(ob)))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return {
+        "case": case.mesh,
+        "vertices": case.n_vertices,
+        "bind_s": bind_s,
+        "longest_block_ms": 1e3 * float(max(blocks)),
+        "followed_s": followed_s,
+        "final_is_update": exact,
+    }
+
+
 def against_full(case, deformer, shown):
     """Return the worst ratio of the shown results' largest edge stretch to the full Rigid result's at
     the same pose, and the most folds beyond the full result's; shown: ``(transforms, positions)`` pairs."""
@@ -152,6 +232,26 @@ def markdown(rows, ticks):
     return "\n".join(lines)
 
 
+def reopened_markdown(rows, ticks):
+    lines = [
+        "### The first drag after opening the file",
+        "",
+        f"The file saved with Follow Empties on and opened again, then a drag of {ticks} ticks at once "
+        "(the viewport's live policy) and rest. The bindings of a file just opened are rebuilt beside "
+        "Blender; before, the first tick bound on the spot, for about the time of a Bind.",
+        "",
+        "| scene | vertices | a Bind s (the first tick's block before) | longest block ms | opened to following s "
+        "| full result = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['case']} | {row['vertices']} | {row['bind_s']:.1f} | {row['longest_block_ms']:.0f} "
+            f"| {row['followed_s']:.1f} | {'yes' if row['final_is_update'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None):
     parser = report.bench_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=30)
@@ -165,8 +265,17 @@ def main(argv=None):
         return drag(case, args.ticks)
 
     machine, started, rows = measure.rows_in_blender(cases, measured)
+    reopened_rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for case in cases:
+            if case.mesh in REOPENED:
+                reopened_rows.append(reopened(case, args.ticks, Path(folder)))
+                print(reopened_rows[-1], flush=True)
     sections = [markdown(rows, args.ticks)]
-    report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, {"live": rows})
+    if reopened_rows:
+        sections.append(reopened_markdown(reopened_rows, args.ticks))
+    data = {"live": rows, "reopened": reopened_rows}
+    report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, data)
 
 
 if __name__ == "__main__":

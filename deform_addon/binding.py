@@ -7,6 +7,7 @@ sentence for the artist, and write nothing to the object before the step that ca
 Writing a stage is ``update``, ending a binding ``reset``; see the package's modules for the rest.
 """
 
+import threading
 import time
 import uuid
 
@@ -16,7 +17,7 @@ import numpy as np
 from . import cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
 from .checks import check_can_deform, check_mesh_not_bound_elsewhere, check_rest_fits, handle_signature, handle_weights
-from .core import Deformer
+from .core import Deformer, parallel
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
 from .poses import handle_transforms, inverted, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
@@ -35,50 +36,92 @@ def bind(ob, progress=None, evaluate=True):
     Blender evaluate them before their bind poses are taken (a hidden Empty's matrix is the one of the
     frame it was hidden on until then); the handlers' rebinds pass False (no evaluation inside one).
     """
-    check_can_deform(ob)
-    check_mesh_not_bound_elsewhere(ob)
-    inverted(world_matrix(ob), ob.name)  # an object scaled to zero has no space to measure motion in
-    started = time.perf_counter()
-    mesh, settings = ob.data, ob.detail_deform
-    watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
-    stored_rest = mesh_data.read_rest(mesh)
-    if stored_rest is not None:
-        check_rest_fits(ob)
-    rest = stored_rest if stored_rest is not None else mesh_data.read_positions(mesh)
-    triangles = mesh_data.read_triangles(mesh, rest)  # the rest's, not the pose's: a reopened file binds the same
-    if not len(triangles):
-        raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
-    weights, problems = handle_weights(ob)
-    layout = Layout(rest, triangles, weights)
-    if layout.ids.max() < 0:
-        raise ValueError(f"No handle of {ob.name} has a vertex of weight 1: assign vertices to the handles' groups.")
-    if settings.detail_size_auto:  # rounded as the property stores it, so the setting compares equal
-        detail_size = float(np.float32(default_detail_size(layout.vertices, layout.triangles)))
-    else:
-        detail_size = settings.detail_size
-    deformer = Deformer(
-        layout.vertices,
-        layout.triangles,
-        layout.ids,
-        detail_size=detail_size,
-        rotations=enums.rotations(settings),
-        progress=progress,
-        n_handles=len(settings.handles),
-    )
-    if settings.detail_size_auto:
-        settings["detail_size"] = detail_size  # as stored, without the update that switches Auto off
+    request = _BindRequest(ob)
+    return _finish_bind(ob, request, request.build(progress), evaluate)
 
+
+class _BindRequest:
+    """What a bind reads from the object on the main thread, and builds the deformer from anywhere.
+
+    rest: ``(n, 3)`` float32 S; stored: whether the mesh holds it already; layout: the welded mesh and
+    its handles (``core.layout.Layout``); detail_size, rotations, n_handles: the deformer's settings;
+    problems: the sentences about the handles' groups; started: ``time.perf_counter()`` at the start;
+    topology: the ``mesh_data.Topology`` read; stamp, signature, detail_setting: the object's data it
+    was read from (``_matches_the_data``).
+    """
+
+    def __init__(self, ob):
+        check_can_deform(ob)
+        check_mesh_not_bound_elsewhere(ob)
+        inverted(world_matrix(ob), ob.name)  # an object scaled to zero has no space to measure motion in
+        self.started = time.perf_counter()
+        mesh, settings = ob.data, ob.detail_deform
+        watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix
+        stored_rest = mesh_data.read_rest(mesh)
+        if stored_rest is not None:
+            check_rest_fits(ob)
+        self.stored = stored_rest is not None
+        self.rest = stored_rest if self.stored else mesh_data.read_positions(mesh)
+        # the rest's triangles, not the pose's: a reopened file binds the same
+        triangles = mesh_data.read_triangles(mesh, self.rest)
+        if not len(triangles):
+            raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
+        weights, self.problems = handle_weights(ob)
+        self.layout = Layout(self.rest, triangles, weights)
+        if self.layout.ids.max() < 0:
+            raise ValueError(
+                f"No handle of {ob.name} has a vertex of weight 1: assign vertices to the handles' groups."
+            )
+        if settings.detail_size_auto:  # rounded as the property stores it, so the setting compares equal
+            self.detail_size = float(np.float32(default_detail_size(self.layout.vertices, self.layout.triangles)))
+        else:
+            self.detail_size = settings.detail_size
+        self.rotations = enums.rotations(settings)
+        self.n_handles = len(settings.handles)
+        self.topology = mesh_data.Topology(mesh)
+        self.stamp, self.signature = settings.bind_stamp, handle_signature(ob)
+        self.detail_setting = detail_setting(settings)
+
+    def build(self, progress=None):
+        """Return the factorised core ``Deformer`` (no Blender data is read: any thread may call it)."""
+        layout = self.layout
+        return Deformer(
+            layout.vertices,
+            layout.triangles,
+            layout.ids,
+            detail_size=self.detail_size,
+            rotations=self.rotations,
+            progress=progress,
+            n_handles=self.n_handles,
+        )
+
+    def still_fits(self, ob):
+        """Return True if ob's data is still what this request was read from."""
+        settings = ob.detail_deform
+        return (
+            self.stamp == settings.bind_stamp
+            and self.signature == handle_signature(ob)
+            and self.detail_setting == detail_setting(settings)
+            and self.topology.same_as(ob.data)
+        )
+
+
+def _finish_bind(ob, request, deformer, evaluate):
+    """Store what a bind of ob made (``request`` and its ``deformer``); return the new ``cache.Binding``."""
+    mesh, settings = ob.data, ob.detail_deform
+    if settings.detail_size_auto:
+        settings["detail_size"] = request.detail_size  # as stored, without the update that switches Auto off
     if relations.sync(ob, keep=True) and evaluate:
         relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
-    if stored_rest is None:
-        mesh_data.store_rest(mesh, rest)
+    if not request.stored:
+        mesh_data.store_rest(mesh, request.rest)
     passed_over = take_new_bind_poses(ob, retake_unusable=True)
-    warnings = problems + passed_over + deformer.warnings
+    warnings = request.problems + passed_over + deformer.warnings
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,
-        layout,
-        mesh_data.Topology(mesh),  # what ensure_binding compares on every update, instead of the checksum
+        request.layout,
+        request.topology,  # what ensure_binding compares on every update, instead of the checksum
         handle_signature(ob),
         detail_setting(settings),
         warnings,
@@ -91,37 +134,114 @@ def bind(ob, progress=None, evaluate=True):
     settings.topology_hash = binding.fingerprint
     settings.handle_signature = binding.signature
     settings.handle_count = len(settings.handles)
-    settings.bind_time = time.perf_counter() - started
+    settings.bind_time = time.perf_counter() - request.started
     remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
     return binding
 
 
-def ensure_binding(ob):
+class Preparation:
+    """A binding being rebuilt from the file's data beside Blender's main thread (``prepare``).
+
+    request: the ``_BindRequest`` read on the main thread. Its deformer is built on a thread of its
+    own, one preparation at a time (each one's peak memory is a bind's), on one core (the other stays
+    Blender's: most of a bind's time is single-threaded numerics anyway), and taken over by
+    ``ensure_binding``; ``cancel`` ends it early.
+    """
+
+    _one_at_a_time = threading.Lock()
+
+    def __init__(self, request):
+        self.request = request
+        self._cancelled = False
+        self._job = parallel.Beside(self._build)
+
+    def _build(self):
+        with self._one_at_a_time:
+            if self._cancelled:
+                return None
+            with parallel.on_one_core():
+                return self.request.build(progress=self._go_on)
+
+    def _go_on(self, _fraction):
+        if self._cancelled:
+            raise _Cancelled
+
+    def cancel(self):
+        """Let the build end at its next step (its object is gone, or another file was opened)."""
+        self._cancelled = True
+
+    def done(self):
+        """Return True once the deformer is built (or failed)."""
+        return self._job.done()
+
+    def deformer(self):
+        """Wait for the deformer and return it; raise the ``ValueError`` its bind raised."""
+        return self._job.result()
+
+
+class _Cancelled(Exception):
+    """Raised inside a cancelled preparation's build to end it."""
+
+
+def prepare(ob):
+    """Start rebuilding bound ob's binding beside Blender's main thread, unless it is in memory or
+    being rebuilt already (``ensure_binding`` with ``wait=False``).
+
+    A file just opened keeps its bindings' data but none of their factorisations: the first Update,
+    frame or drag would rebuild one on the spot, as long as a bind. The handlers start them here
+    instead. Raises ``ValueError`` as ``ensure_binding`` does.
+    """
+    ensure_binding(ob, wait=False)
+
+
+def preparing(ob):
+    """Return True while ob's binding is being rebuilt beside the main thread (``prepare``)."""
+    preparation = cache.preparation(ob)
+    return preparation is not None and not preparation.done()
+
+
+def ensure_binding(ob, wait=True):
     """Return the object's ``cache.Binding``, rebuilding it from the file's data if needed.
 
     Raises ``ValueError`` when ob is not bound, is in Edit Mode, or its topology changed since bind.
-    A change of the handles' vertex groups rebinds.
+    A change of the handles' vertex groups rebinds. wait: False for the live paths, which must not stop
+    Blender for a bind: a binding to rebuild is then built beside the main thread (a ``Preparation``)
+    and None returned until it is ready. Either way a rebuild started so is taken over when it fits.
     """
     check_can_deform(ob)
     settings = ob.detail_deform
     if not settings.is_bound:
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
     binding = cache.get(ob)
-    if binding is not None and binding.fingerprint == settings.topology_hash and binding.topology.same_as(ob.data):
-        fingerprint = binding.fingerprint  # the same topology as bound: no checksum to compute
-    else:
-        fingerprint = mesh_data.topology_fingerprint(ob.data)
-    if fingerprint != settings.topology_hash:
+    same_faces = (
+        binding is not None and binding.fingerprint == settings.topology_hash and binding.topology.same_as(ob.data)
+    )  # a comparison, cheaper than the checksum
+    if same_faces and _matches_the_data(binding, ob):
+        take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
+        return binding
+    preparation = cache.preparation(ob)
+    if preparation is not None and preparation.request.still_fits(ob):
+        if not (wait or preparation.done()):
+            return None
+        cache.take_preparation(ob)
+        return _finish_bind(ob, preparation.request, preparation.deformer(), evaluate=False)
+    cache.drop_preparation(ob)  # read from data that has changed since
+    if not same_faces:
+        _check_faces_unchanged(ob)
+    if wait:
+        return bind(ob, evaluate=False)  # a handler may be asking: no depsgraph evaluation in it
+    cache.keep_preparation(ob, Preparation(_BindRequest(ob)))
+    return None
+
+
+def _check_faces_unchanged(ob):
+    """Raise ``ValueError`` if ob's faces are not the ones it was bound with."""
+    if mesh_data.topology_fingerprint(ob.data) != ob.detail_deform.topology_hash:
         check_rest_fits(ob)
         raise ValueError(
             f"The faces of {ob.name} changed since it was bound: "
             "Bind again to deform the new mesh, or Reset to restore the stored rest shape."
         )
-    if binding is None or binding.fingerprint != fingerprint or not _matches_the_data(binding, ob):
-        binding = bind(ob, evaluate=False)  # a handler may be asking: no depsgraph evaluation in it
-    else:
-        take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
-    return binding
 
 
 def detail_setting(settings):

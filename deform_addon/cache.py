@@ -42,6 +42,9 @@ class Binding:
 #: session_uid of the object -> its Binding.
 _bindings = {}
 
+#: session_uid of the object -> its ``binding.Preparation``: a Binding being rebuilt beside the main thread.
+_preparations = {}
+
 
 def get(ob):
     """Return ob's ``Binding`` in memory, or None."""
@@ -54,13 +57,41 @@ def keep(ob, binding):
 
 
 def drop(ob):
-    """Drop ob's binding from memory, if any; the next use rebuilds it from the file's data."""
+    """Drop ob's binding (and one being prepared) from memory, if any; the next use rebuilds it from
+    the file's data."""
     _bindings.pop(ob.session_uid, None)
+    drop_preparation(ob)
 
 
 def forget_all():
-    """Drop every in-memory binding (a new file was loaded); they are rebuilt when next needed."""
+    """Drop every in-memory binding and preparation (a new file was loaded); they are rebuilt when next
+    needed (a preparation under way ends at its next step, and what it built is let go)."""
     _bindings.clear()
+    for preparation in _preparations.values():
+        preparation.cancel()
+    _preparations.clear()
+
+
+def preparation(ob):
+    """Return ob's ``binding.Preparation`` under way or finished but not taken over, or None."""
+    return _preparations.get(ob.session_uid)
+
+
+def keep_preparation(ob, preparation):
+    """Keep preparation as ob's (replacing any)."""
+    _preparations[ob.session_uid] = preparation
+
+
+def take_preparation(ob):
+    """Return ob's preparation, forgotten here (the caller takes it over), or None."""
+    return _preparations.pop(ob.session_uid, None)
+
+
+def drop_preparation(ob):
+    """Forget ob's preparation, if any, and cancel it if it is still under way."""
+    preparation = _preparations.pop(ob.session_uid, None)
+    if preparation is not None:
+        preparation.cancel()
 
 
 def cached_count():
@@ -69,11 +100,13 @@ def cached_count():
 
 
 def forget_deleted(objects):
-    """Drop the in-memory bindings of objects no longer in ``objects`` (``bpy.data.objects``)."""
-    if _bindings:
+    """Drop the in-memory bindings and preparations of objects no longer in ``objects`` (``bpy.data.objects``)."""
+    if _bindings or _preparations:
         alive = {ob.session_uid for ob in objects}
         for key in [key for key in _bindings if key not in alive]:
             del _bindings[key]
+        for key in [key for key in _preparations if key not in alive]:
+            _preparations.pop(key).cancel()
 
 
 def forget_shown(ob):

@@ -4,14 +4,15 @@ The persistent handlers (``handlers``) call ``update_followers``. A viewport dra
 the timeline playing or scrubbed in a window, go through the live policy (``live_policy``): Rigid
 warm steps computed beside Blender while a handle moves, and a timer that writes the full Rigid
 result once they rest. A frame set by a script, a render, a bake and background Blender write the
-full result on the spot.
+full result on the spot. When a file is opened, the followers' bindings are rebuilt beside Blender
+(``prepare_followers``), so the first frame or drag need not bind on the spot.
 """
 
 import time
 
 import bpy
 
-from .binding import bind
+from .binding import bind, prepare
 from .live_policy import Settling
 from .messages import tell, tell_warnings
 from .update import update
@@ -43,6 +44,23 @@ def follow_empties_switched(ob, context):
         tell_warnings(ob)
 
 
+def prepare_followers(scene):
+    """Start rebuilding, beside the main thread, the bindings of scene's objects that follow their
+    Empties (a file was opened: its first frame or drag then need not bind on the spot).
+
+    What cannot be read for a bind shows in the object's panel (its first frame says it again).
+    """
+    for ob in scene.objects:
+        if ob.type != "MESH" or ob.mode == "EDIT":
+            continue
+        settings = ob.detail_deform
+        if settings.follow_empties and settings.is_bound:
+            try:
+                prepare(ob)
+            except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
+                tell(ob, str(error))
+
+
 def update_followers(scene, depsgraph=None, preview=False):
     """Update every bound mesh object of scene that follows its Empties, where they moved.
 
@@ -68,8 +86,11 @@ def update_followers(scene, depsgraph=None, preview=False):
             tell(ob, f"Follow Empties switched itself off: {error}")
         else:
             tell_warnings(ob)
-    if preview and _settling.seconds_to_rest(now) > 0 and not bpy.app.timers.is_registered(settle):
-        bpy.app.timers.register(settle, first_interval=_settling.seconds_to_rest(now))
+    if preview and not bpy.app.timers.is_registered(settle):
+        if _settling.seconds_to_rest(now) > 0:
+            bpy.app.timers.register(settle, first_interval=_settling.seconds_to_rest(now))
+        elif _any_pending(scene):  # a binding rebuilt beside the main thread: written once it is ready
+            bpy.app.timers.register(settle, first_interval=POLL_SECONDS)
 
 
 def settle():
@@ -81,9 +102,14 @@ def settle():
     if scene is None:
         return None
     update_followers(scene, preview=True)
-    if any(_settling.pending(ob) for ob in scene.objects if ob.type == "MESH"):
-        return POLL_SECONDS  # the full Rigid result is still being computed beside the main thread
+    if _any_pending(scene):
+        return POLL_SECONDS  # a binding or the full Rigid result is still being computed beside the main thread
     return None
+
+
+def _any_pending(scene):
+    """Return True if a mesh object of scene waits for something computed beside the main thread."""
+    return any(_settling.pending(ob) for ob in scene.objects if ob.type == "MESH")
 
 
 def stop():

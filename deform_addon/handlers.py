@@ -1,4 +1,5 @@
-"""The persistent handlers: Follow Empties on every change and frame, and the bindings' upkeep.
+"""The persistent handlers: Follow Empties on every change and frame, and the bindings' upkeep (a file
+opened starts rebuilding its followers' bindings beside Blender).
 
 Every change and frame also watches each bound mesh object's transform (``space.watch``), with
 Follow Empties on or off, so an Apply or Set Origin after a move that wrote nothing is measured from
@@ -73,6 +74,13 @@ def _on_load_pre(*_args):
 
 
 @persistent
+def _on_load_post(*_args):
+    scene = bpy.context.scene
+    if scene is not None:
+        follow_empties.prepare_followers(scene)
+
+
+@persistent
 def _on_undo_or_redo(*_args):
     cache.forget_everything_shown()  # the restored meshes show older data: write the next update
 
@@ -81,6 +89,7 @@ HANDLERS = (
     (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
     (bpy.app.handlers.frame_change_post, _on_frame_change),
     (bpy.app.handlers.load_pre, _on_load_pre),
+    (bpy.app.handlers.load_post, _on_load_post),
     (bpy.app.handlers.undo_post, _on_undo_or_redo),
     (bpy.app.handlers.redo_post, _on_undo_or_redo),
 )

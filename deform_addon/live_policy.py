@@ -8,7 +8,8 @@ moves, one warm step from the last pose's state (a Rigid result that keeps up wi
 handle has moved for ``SETTLE_SECONDS``, the full result, equal to Update's. Until the worker's first
 step of a drag is ready, the linear result shows, which the worker computes too: the main thread only
 writes. With Linear rotations, or a stage other than the
-result, every write is final and made on the spot.
+result, every write is final and made on the spot. A binding that must be rebuilt first (after a file
+was opened) is rebuilt beside the main thread too, and the mesh keeps its shape until it is ready.
 """
 
 import logging
@@ -47,9 +48,11 @@ class Settling:
         depsgraph: where to read the matrices (``update``). Raises ``ValueError`` as ``update`` does.
         """
         settings = ob.detail_deform
+        binding = ensure_binding(ob, wait=False)
+        if binding is None:  # rebuilt beside the main thread (a file just opened): the mesh shows what it did
+            return False
         if enums.rotations(settings) != "rigid" or enums.stage(settings) != "result":
             return self._write_on_the_spot(ob, now, depsgraph)
-        binding = ensure_binding(ob)
         worker = _worker(binding)
         transforms = handle_transforms(ob, depsgraph)  # read once a tick: the worker gets these too
         shown = binding.shown is not None and np.array_equal(binding.shown[1], transforms)
@@ -77,7 +80,10 @@ class Settling:
         return False
 
     def pending(self, ob):
-        """Return True while ob still waits for its worker's full result (a timer should look again)."""
+        """Return True while ob still waits for its binding to be rebuilt, or for its worker's full
+        result (a timer should look again)."""
+        if cache.preparation(ob) is not None:
+            return True
         binding = cache.get(ob)
         if binding is None or binding.rigid_worker is None:
             return False

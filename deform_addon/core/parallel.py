@@ -84,6 +84,10 @@ class Beside:
         except BaseException as error:  # raised again in the caller's thread by result()
             self._outcome = (None, error)
 
+    def done(self):
+        """Return True once the call has returned or raised."""
+        return not self._thread.is_alive()
+
     def wait(self):
         """Wait for the call, whatever it returns or raises."""
         self._thread.join()

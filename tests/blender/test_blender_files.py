@@ -1,7 +1,9 @@
 """Files (issue 20, items 4 and 7): a reopened file gives the same result bit for bit, a handle file with an
-entry too large for Blender changes nothing, and the bake's path may be relative to the .blend."""
+entry too large for Blender changes nothing, and the bake's path may be relative to the .blend. A reopened
+file's followers are rebound beside Blender (issue 18: the live paths never stop it for a bind)."""
 
 import json
+import time
 import warnings
 
 import bpy
@@ -107,3 +109,82 @@ def test_the_bake_path_may_be_relative_to_the_saved_file(empty_scene, tmp_path):
         for name in ("filepath", "def_filepath"):
             if name in properties and "is_path_supports_blend_relative" in properties[name].bl_rna.properties:
                 assert properties[name].is_path_supports_blend_relative
+
+
+def saved_follower(tmp_path, glue):
+    """Save a posed two-handle grid that follows its Empty (Rigid); return (path, its positions, the
+    Empty's name)."""
+    ob, empty, _vertices = two_handle_grid()
+    activate(ob)
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = True
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    path = str(tmp_path / "follower.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    return path, positions(ob), empty.name
+
+
+def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(empty_scene, tmp_path, glue, monkeypatch):
+    """Opening a file starts rebuilding the bindings of the objects that follow their Empties beside
+    Blender's main thread: a drag meanwhile leaves the mesh as it was saved (it never binds on the
+    spot), the settle timer looks again until the binding is ready and then writes the drag's result,
+    and Update takes the rebuilt binding over instead of binding again."""
+    path, saved, empty_name = saved_follower(tmp_path, glue)
+    follow, cache = glue.follow_empties, glue.cache
+    now = [100.0]
+    monkeypatch.setattr(follow, "clock", lambda: now[0])
+    with glue.binding.Preparation._one_at_a_time:  # the rebuild waits until the drag below is made
+        bpy.ops.wm.open_mainfile(filepath=path)
+        ob, empty = bpy.data.objects["Grid"], bpy.data.objects[empty_name]
+        preparation = cache.preparation(ob)
+        assert preparation is not None and cache.get(ob) is None
+        # dragged in the viewport (not evaluated: background Blender's handlers would wait for the rebuild)
+        empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.3)) @ empty.matrix_world
+        follow.update_followers(bpy.context.scene, preview=True)
+        np.testing.assert_array_equal(positions(ob), saved)  # nothing bound or written on the spot
+        assert cache.get(ob) is None and glue.binding.preparing(ob)
+        try:
+            assert bpy.app.timers.is_registered(follow.settle)
+            assert follow.settle() == follow.POLL_SECONDS  # it looks again while the binding is rebuilt
+        finally:
+            follow.stop()
+    now[0] += 1.0
+    try:
+        for _ in range(400):
+            if follow.settle() is None:
+                break
+            time.sleep(0.01)
+            now[0] += 0.05
+        else:
+            raise AssertionError("the settle timer never finished")
+    finally:
+        follow.stop()
+    assert cache.get(ob).deformer is preparation.deformer()  # the rebuilt binding, taken over
+    dragged = positions(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_array_equal(dragged, positions(ob))
+    assert not np.allclose(dragged, saved, atol=1e-3)
+
+
+def test_update_after_reopening_takes_the_rebuilt_binding_over(empty_scene, tmp_path, glue):
+    path, saved, _empty_name = saved_follower(tmp_path, glue)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    preparation = glue.cache.preparation(ob)
+    assert preparation is not None
+    activate(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # waits for the rebuild
+    assert glue.cache.get(ob).deformer is preparation.deformer() and glue.cache.preparation(ob) is None
+    np.testing.assert_array_equal(positions(ob), saved)
+
+
+def test_opening_another_file_cancels_a_rebuild_under_way(empty_scene, tmp_path, glue):
+    path, _saved, _empty_name = saved_follower(tmp_path, glue)
+    with glue.binding.Preparation._one_at_a_time:
+        bpy.ops.wm.open_mainfile(filepath=path)
+        preparation = glue.cache.preparation(bpy.data.objects["Grid"])
+        bpy.ops.wm.read_homefile(use_empty=True)
+    assert preparation.deformer() is None  # it ended without building
+    assert glue.cache.cached_count() == 0

@@ -11,6 +11,7 @@ from blender_scene import (
     parent_in_place,
     positions,
     select_in_edit_mode,
+    tick_until_updated,
     two_handle_grid,
 )
 from mathutils import Euler, Matrix
@@ -491,7 +492,8 @@ def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
     session = glue.live_edit.LiveSession(ob)
     ob.vertex_groups["tip"].name = "lifted"
     move(empty, 0.2)
-    assert session.tick() in ("updated", "idle")  # rebinds, and posts the pose to the rigid worker
+    assert session.tick() == "idle"  # the rebind is built beside Blender's main thread, not on the spot
+    assert tick_until_updated(session)  # then taken over, with what it warned about
     assert any("'tip' does not exist" in warning for warning in session.warnings)
 
 
