@@ -59,11 +59,13 @@ RIGID_SMOOTHNESS = 0.1
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
-#: their system, instead of a factor of their own: cvxopt's solves release the interpreter lock
-#: (``nogil_solve``) where cholespy's hold it, for 50 to 80 ms at 160k free vertices and more on
-#: larger meshes (a drag's solves beside Blender would stop its main thread that long), and the
-#: refactor is quicker than cholespy's factor and needs no second one; cholespy's solves are faster.
-REFACTOR_ABOVE = 100_000
+#: their system, instead of a factor of their own: at every size where cvxopt's solves release the
+#: interpreter lock (``nogil_solve``). cholespy's solves are faster (an armadillo's Update 50 to 65 ms
+#: against 78 to 82), but its factorisation and its solves hold the lock: a bind built beside Blender
+#: (a file just opened) stopped its main thread 1.1 s in cholespy's factor of a 43k-vertex armadillo,
+#: and a drag's solves 50 to 80 ms at 160k. The refactor is also quicker than cholespy's factor and needs
+#: no second one (the armadillo's bind 3.1 to 3.8 s -> 1.8 to 2.0 s).
+REFACTOR_ABOVE = 0
 
 #: ``REFACTOR_ABOVE`` where cvxopt's solves cannot release the lock (cvxopt's Windows wheel): its own
 #: solve, a column at a time, would hold it longer than cholespy's does, up to about this size.
