@@ -20,6 +20,7 @@ from .checks import check_can_deform, check_mesh_not_bound_elsewhere, check_rest
 from .core import Deformer, parallel
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
+from .messages import tell
 from .poses import handle_transforms, inverted, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
 from .space import remember_space, watch
 from .targets import world_matrix
@@ -224,6 +225,8 @@ def ensure_binding(ob, wait=True):
         if not (wait or preparation.done()):
             return None
         cache.take_preparation(ob)
+        if settings.message == preparing_sentence(ob):
+            tell(ob, "")
         return _finish_bind(ob, preparation.request, preparation.deformer(), evaluate=False)
     cache.drop_preparation(ob)  # read from data that has changed since
     if not same_faces:
@@ -231,7 +234,13 @@ def ensure_binding(ob, wait=True):
     if wait:
         return bind(ob, evaluate=False)  # a handler may be asking: no depsgraph evaluation in it
     cache.keep_preparation(ob, Preparation(_BindRequest(ob)))
+    tell(ob, preparing_sentence(ob))
     return None
+
+
+def preparing_sentence(ob):
+    """Return what ob's panel says while its binding is rebuilt beside the main thread."""
+    return f"Preparing the binding of {ob.name} beside Blender: it follows its handles once that is done."
 
 
 def _check_faces_unchanged(ob):

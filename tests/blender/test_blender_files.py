@@ -140,6 +140,7 @@ def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(empty_sc
         ob, empty = bpy.data.objects["Grid"], bpy.data.objects[empty_name]
         preparation = cache.preparation(ob)
         assert preparation is not None and cache.get(ob) is None
+        assert ob.detail_deform.message.startswith("Preparing the binding of Grid beside Blender")  # the panel says so
         # dragged in the viewport (not evaluated: background Blender's handlers would wait for the rebuild)
         empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.3)) @ empty.matrix_world
         follow.update_followers(bpy.context.scene, preview=True)
@@ -162,6 +163,7 @@ def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(empty_sc
     finally:
         follow.stop()
     assert cache.get(ob).deformer is preparation.deformer()  # the rebuilt binding, taken over
+    assert ob.detail_deform.message == ""
     dragged = positions(ob)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     np.testing.assert_array_equal(dragged, positions(ob))
