@@ -23,7 +23,6 @@ import threading
 import time
 from functools import partial
 
-import igl
 import numpy as np
 import scipy.sparse as sp
 
@@ -157,8 +156,6 @@ class Deformer:
         self._compact = compact
         self._compact_faces = compact[good_faces]
         self._operators = mesh_operators(self._rest[self._solvable], self._compact_faces)
-        self._triangle_weights = None  # S's half cotangents by corner, (m_s, 3), built with the first rigid system
-        self._weights_lock = threading.Lock()
         self._energy = self._operators.energy
         self._part = vertex_components(n, good_faces)
         self._edge_i, self._edge_j = directed_edges(n, self.triangles)
@@ -451,14 +448,11 @@ class Deformer:
         or a factor); warnings: the list a regularised factor tells."""
         started = time.perf_counter()
         shape_t = self._rest_t if surface == "rest" else self._smooth_rest_t
-        with self._weights_lock:
-            if self._triangle_weights is None:
-                self._triangle_weights = igl.cotmatrix_entries(self._rest[self._solvable], self._compact_faces)
         coarse = None if len(free) < COARSE_ABOVE else (handle_ids[constrained], n_handles, CLUSTERS)
         refinement = RigidRefinement(
             self._operators.cotangent,
             self._compact_faces,
-            self._triangle_weights,
+            self._operators.half_cotangents,  # S's, by corner
             np.ascontiguousarray(shape_t[:, self._solvable], dtype=np.float64),
             self._compact[free],
             self._compact[constrained],

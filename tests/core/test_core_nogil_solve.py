@@ -10,6 +10,7 @@ import scipy.sparse as sp
 from cvxopt import cholmod
 from cvxopt import matrix as cvxopt_matrix
 from cvxopt import spmatrix as cvxopt_spmatrix
+from helpers_threads import longest_wait_beside
 
 from deform_addon.core import nogil_solve
 from deform_addon.core.solver import SparseCholesky, lower_triangle
@@ -57,20 +58,6 @@ def test_another_thread_runs_while_a_large_system_is_solved():
     factor.solve(right)
     one_solve = time.perf_counter() - started
     assert longest_wait_beside(lambda: [factor.solve(right) for _ in range(5)]) < 0.5 * one_solve
-
-
-def longest_wait_beside(call):
-    """Run ``call`` on another thread; return the longest this thread waited meanwhile (seconds)."""
-    beside = threading.Thread(target=call)
-    gaps, last = [], time.perf_counter()
-    beside.start()
-    while beside.is_alive():
-        sum(range(200))
-        now = time.perf_counter()
-        gaps.append(now - last)
-        last = now
-    beside.join()
-    return max(gaps)
 
 
 def test_threads_one_after_the_other_each_solve_and_free_their_work_space():
