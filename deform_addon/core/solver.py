@@ -62,6 +62,7 @@ class SparseCholesky:
         self._own_diagonal = None if self._diagonal_at is None else lower_part.data[self._diagonal_at]  # a copy
         if diagonal is not None:
             lower_part.data[self._diagonal_at] += diagonal
+        self._triplets = None  # lower as cvxopt's matrix, where cvxopt itself factors it
         try:
             if self.backend == "cvxopt":
                 self._triplets, self._factor = _cvxopt_factor(lower_part)
@@ -72,9 +73,10 @@ class SparseCholesky:
         finally:
             if diagonal is not None:  # the matrix's own values again (cvxopt has its copy)
                 lower_part.data[self._diagonal_at] = self._own_diagonal
-        # cvxopt holds the values in the same (column) order, so its copy is all a refactor needs and
-        # the scipy one is let go (a second copy of the values); cholespy keeps none, so it stays.
-        cvxopt_has_all = self.backend == "cvxopt" and len(self._triplets.V) == lower_part.nnz
+        # Where cvxopt factors, it holds the values in the same (column) order, so its copy is all a
+        # refactor needs and the scipy one is let go (a second copy of the values); CHOLMOD called
+        # beside the lock and cholespy keep none, so it stays.
+        cvxopt_has_all = self._triplets is not None and len(self._triplets.V) == lower_part.nnz
         self._lower = None if cvxopt_has_all else lower_part
 
     def refactor_with_diagonal(self, diagonal=None):
@@ -96,7 +98,9 @@ class SparseCholesky:
                 _cvxopt_numeric(self._triplets, self._factor)
                 return
             self._lower.data[self._diagonal_at] = new_diagonal
-            if self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
+            if self.backend == "cvxopt" and self._triplets is None:
+                _refactor_beside(self._factor, self._lower)
+            elif self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
                 self._triplets, self._factor = _cvxopt_factor(self._lower)
             else:
                 self._factor = _cholespy_factor(self._lower)
@@ -112,17 +116,22 @@ class SparseCholesky:
         is not cvxopt or the pattern differs (factor it anew then). Raises ``ValueError`` if the
         matrix is not positive definite; the factor is unusable then.
         """
-        if self.backend != "cvxopt" or self._lower is not None or lower.shape[0] != self.size:
+        beside = self._triplets is None  # CHOLMOD reads scipy's arrays (nogil_solve)
+        if self.backend != "cvxopt" or (self._lower is not None) != beside or lower.shape[0] != self.size:
             return False
-        starts, rows, _values = self._triplets.CCS
+        starts, rows = (self._lower.indptr, self._lower.indices) if beside else self._triplets.CCS[:2]
         if lower.nnz != len(rows) or not (
             np.array_equal(np.asarray(starts).ravel(), lower.indptr)
             and np.array_equal(np.asarray(rows).ravel(), lower.indices)
         ):
             return False
         try:
-            self._triplets.V = _cvxopt_matrix(np.ascontiguousarray(lower.data, dtype=np.float64))
-            _cvxopt_numeric(self._triplets, self._factor)
+            if beside:
+                _refactor_beside(self._factor, lower)
+                self._lower = lower
+            else:
+                self._triplets.V = _cvxopt_matrix(np.ascontiguousarray(lower.data, dtype=np.float64))
+                _cvxopt_numeric(self._triplets, self._factor)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
         diagonal_at = _diagonal_positions(lower)
@@ -213,13 +222,28 @@ def _cvxopt_triplets(matrix):
 
 
 def _cvxopt_factor(lower):
-    """Return ``(triplets, factor)``: ``lower`` (sorted CSC) as cvxopt's matrix, and CHOLMOD's factor of it."""
+    """Return ``(triplets, factor)``: CHOLMOD's factor of ``lower`` (sorted CSC) in a cvxopt object, and
+    ``lower`` as cvxopt's matrix where cvxopt itself factors it, else None.
+
+    Where ``nogil_solve`` is available, CHOLMOD analyses and factors scipy's arrays without the
+    interpreter lock, and cvxopt needs no copy of the matrix (making one holds the lock: 0.6 s for a
+    million-vertex bind's system).
+    """
+    factor = nogil_solve.analyze(lower)
+    if factor is not None:
+        _refactor_beside(factor, lower)
+        return None, factor
     triplets = _cvxopt_triplets(lower)
-    factor = nogil_solve.analyze(lower)  # beside other threads where it can
-    if factor is None:
-        factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
+    factor = _cvxopt_cholmod.symbolic(triplets, uplo="L")
     _cvxopt_numeric(triplets, factor)
     return triplets, factor
+
+
+def _refactor_beside(factor, lower):
+    """Refactor a cvxopt ``factor`` for ``lower`` (sorted CSC, its pattern) through ``nogil_solve``;
+    raise ``ArithmeticError`` if it is not positive definite."""
+    if not nogil_solve.factorize(factor, lower):
+        raise ArithmeticError(NOT_POSITIVE_DEFINITE)
 
 
 def _cvxopt_numeric(triplets, factor):
