@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import kernels
+from .bilaplacian import restrict
 from .coarse import CoarseRigid
 from .normals import VertexNormals
 from .parallel import Beside, piece_bounds, run_together
@@ -72,16 +73,17 @@ class RigidRefinement:
         used = np.concatenate([free, fixed[self.fixed_used]])
         self.free = free
         n_free, n = len(free), len(used)
-        stiffness = (-cotangent).tocsr()[used][:, used].tocsr()
+        stiffness = restrict(-cotangent, used, used).tocsr()
         system, smooth_right = stiffness, None
         if smoothness > 0:
             system, smooth_right = _smooth_system(
                 stiffness, mass[used] / mass.mean(), rest_t[:, used], n_free, smoothness
             )
-        system_ff = system[:n_free][:, :n_free]
+        free_at, fixed_at = np.arange(n_free), np.arange(n_free, n)
+        system_ff = restrict(system, free_at, free_at)
         # A factorisation that releases the lock (a large mesh's refactor) runs beside the build below.
-        factoring = Beside(partial(factor, system_ff.tocsc())) if callable(factor) else None
-        self._coupling = system[:n_free][:, n_free:].tocsr()
+        factoring = Beside(partial(factor, system_ff)) if callable(factor) else None
+        self._coupling = restrict(system, free_at, fixed_at).tocsr()
 
         position_of = np.full(len(rest_t[0]), -1, dtype=np.int64)
         position_of[used] = np.arange(n)
@@ -249,8 +251,8 @@ class _SpokesAndRims:
         start, end = np.roll(corners, -1, axis=0), np.roll(corners, -2, axis=0)
         rest_edges = rest_t[:, end] - rest_t[:, start]  # [axis, k, t]: from corner k + 1 to k + 2
         # The pairs (owner r, member c) of every triangle, then the extra pairs: the closed rings.
-        rows = np.repeat(corners[:, None, :], 3, axis=1).ravel().astype(np.int32)
-        cols = np.repeat(corners[None, :, :], 3, axis=0).ravel().astype(np.int32)
+        rows = _thrice(corners, 1).astype(np.int32)
+        cols = _thrice(corners, 0).astype(np.int32)
         extra_rows, extra_cols, extra_values = extra_right if extra_right is not None else ((), (), None)
         rows, cols = (
             np.concatenate([rows, np.asarray(extra_rows, np.int32)]),
@@ -266,8 +268,8 @@ class _SpokesAndRims:
             s_a = rest_t[axis][corners]
             w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
             out_of_corner = w_ab * (s_a - np.roll(s_a, -1, axis=0)) + w_ac * (s_a - np.roll(s_a, -2, axis=0))
-            covariance = np.repeat(at_corner[None, :, :], 3, axis=0).ravel()
-            right = np.repeat(out_of_corner[:, None, :], 3, axis=1).ravel() * (right_scale / 3.0)  # h: by owner
+            covariance = _thrice(at_corner, 0)
+            right = _thrice(out_of_corner, 1) * (right_scale / 3.0)  # h: by owner
             if extra_values is not None:  # terms on pairs of the same rings: the pattern stays the covariance's
                 covariance = np.concatenate([covariance, np.zeros(len(extra_values[axis]))])
                 right = np.concatenate([right, extra_values[axis]])
@@ -369,3 +371,13 @@ class _ThreadedNormals:
 
         run_together([partial(fill, block) for block in self._blocks])
         return normals
+
+
+def _thrice(block, axis):
+    """Return ``np.repeat(np.expand_dims(block, axis), 3, axis).ravel()`` for a ``(3, m)`` block.
+
+    Copied from a broadcast view, which releases the interpreter lock where ``np.repeat`` holds it
+    (0.2 s on a million-vertex mesh, while a bind is built beside Blender's main thread).
+    """
+    expanded = np.expand_dims(block, axis)
+    return np.broadcast_to(expanded, expanded.shape[:axis] + (3,) + expanded.shape[axis + 1 :]).ravel()

@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from . import nogil_solve
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 from .solver import BACKENDS, SparseCholesky
 
@@ -68,8 +69,11 @@ class CoarseRigid:
         # Clusters that are flat leave the affine map's normal column without energy: a small ridge
         # keeps the reduced system definite without moving what the positions see.
         reduced = reduced + 1e-9 * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
-        # cholespy's solve of a few columns costs far less than cvxopt's column by column here
-        self.factor = SparseCholesky(reduced, "cholespy" if "cholespy" in BACKENDS else None)
+        # cvxopt's factor and solves release the interpreter lock where nogil_solve reaches them
+        # (cholespy's factor held it 115 ms at 160k vertices, in a bind beside Blender; cvxopt's took
+        # 23 ms); elsewhere cvxopt solves column by column, and cholespy's few columns cost far less.
+        fastest = None if nogil_solve.available() else "cholespy" if "cholespy" in BACKENDS else None
+        self.factor = SparseCholesky(reduced, fastest)
         self._fixed_map = (subspace.T @ coupling).tocsr()  # U^T A_fc, (4k, n_u)
 
         # The right side of the clusters' rows, sum_b U^T H_b O R[a, b], with O the owner of each used
