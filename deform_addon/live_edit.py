@@ -20,17 +20,19 @@ class LiveSession:
     """One live editing session on one mesh object: start, tick on every timer event, end.
 
     Starting binds the object if needed and keeps its shape from before, ``(n, 3)`` float32, for
-    cancel. ``tick`` returns "updated", "idle" or a sentence saying why the session has to end.
+    cancel; with ``wait=False`` (the modal in a window) a binding that must be rebuilt from the file's
+    data is rebuilt beside Blender (``binding.ensure_binding``), and the ticks write once it is ready.
+    ``tick`` returns "updated", "idle" or a sentence saying why the session has to end.
     A tick writes what the live policy says (``live_policy``): with Rigid rotations the Linear result
     while the handles move and the Rigid one once they have rested (``clock`` gives the time, for tests).
     """
 
     clock = staticmethod(time.monotonic)
 
-    def __init__(self, ob):
+    def __init__(self, ob, wait=True):
         if ob is not None and ob.type == "MESH" and not ob.detail_deform.is_bound:
             bind(ob)
-        self.binding = ensure_binding(ob)
+        ensure_binding(ob, wait=wait)
         self.object_name = ob.name
         self.session_uid = ob.session_uid
         self.before = mesh_data.read_positions(ob.data).copy()
@@ -85,12 +87,21 @@ class LiveSession:
         if ob is not None and ob.mode != "EDIT":
             update(ob, only_if_changed=True)
 
+    def preparing(self):
+        """Return True while the object's binding is being rebuilt beside Blender (nothing written yet)."""
+        ob = self.object()
+        return ob is not None and cache.get(ob) is None
+
     def header(self):
         """Return the text for the 3D View header while the session runs."""
-        deformer = self.binding.deformer
+        keys = "Enter/Space: keep   Esc/Right-click: restore"
+        ob = self.object()
+        binding = cache.get(ob) if ob is not None else None
+        if binding is None:
+            return f"Detail Deform Live: preparing the binding beside Blender  |  {keys}"
         return (
-            f"Detail Deform Live: {len(self.binding.layout.rest)} vertices, {deformer.n_handles} handles, "
-            f"last update {1e3 * self.last_update_seconds:.1f} ms  |  Enter/Space: keep   Esc/Right-click: restore"
+            f"Detail Deform Live: {len(binding.layout.rest)} vertices, {binding.deformer.n_handles} handles, "
+            f"last update {1e3 * self.last_update_seconds:.1f} ms  |  {keys}"
         )
 
 
@@ -106,9 +117,9 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
         ob = context.active_object
         return ob is not None and ob.type == "MESH" and ob.mode != "EDIT"
 
-    def _start(self, context):
+    def _start(self, context, wait=True):
         try:
-            self._session = LiveSession(context.active_object)
+            self._session = LiveSession(context.active_object, wait=wait)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return False
@@ -132,7 +143,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        if not self._start(context):
+        if not self._start(context, wait=False):  # a binding to rebuild: beside Blender, as a tick would
             return {"CANCELLED"}
         self._timer = context.window_manager.event_timer_add(1 / 60, window=context.window)
         context.window_manager.modal_handler_add(self)
@@ -146,7 +157,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             except Exception as error:  # never leave a modal running after an unexpected fault
                 status = f"an unexpected {type(error).__name__}: {error}"
             self._report_warnings()
-            if status == "updated":
+            if status == "updated" or self._session.preparing():
                 self._set_header(context, self._session.header())
             elif status != "idle":
                 self._finish(context)

@@ -9,7 +9,15 @@ import warnings
 import bpy
 import numpy as np
 import pytest
-from blender_scene import activate, add_handle, evaluated_positions, mesh_object, positions, two_handle_grid
+from blender_scene import (
+    activate,
+    add_handle,
+    evaluated_positions,
+    mesh_object,
+    positions,
+    tick_until_updated,
+    two_handle_grid,
+)
 from mathutils import Matrix
 
 
@@ -190,3 +198,25 @@ def test_opening_another_file_cancels_a_rebuild_under_way(empty_scene, tmp_path,
         bpy.ops.wm.read_homefile(use_empty=True)
     assert preparation.deformer() is None  # it ended without building
     assert glue.cache.cached_count() == 0
+
+
+def test_live_edit_started_in_a_window_after_reopening_rebuilds_the_binding_beside_blender(empty_scene, tmp_path, glue):
+    """Live Edit's modal on an object whose file was just opened (Follow Empties off, so nothing was
+    prepared at load) starts at once: its ticks write nothing until the binding is rebuilt beside
+    Blender, the header says so, and then the session follows as usual."""
+    path, saved, empty_name = saved_follower(tmp_path, glue)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    ob.detail_deform.follow_empties = False
+    glue.cache.forget_all()  # as if opened with Follow Empties off
+    with glue.binding.Preparation._one_at_a_time:
+        session = glue.live_edit.LiveSession(ob, wait=False)
+        assert session.preparing() and "preparing the binding" in session.header()
+        assert session.tick() == "idle"
+        np.testing.assert_array_equal(positions(ob), saved)
+    bpy.data.objects[empty_name].location.z += 0.2
+    bpy.context.view_layer.update()
+    assert tick_until_updated(session)
+    assert not session.preparing() and "vertices" in session.header()
+    session.cancel()
+    np.testing.assert_array_equal(positions(ob), saved)
