@@ -38,17 +38,20 @@ def bind(ob, progress=None, evaluate=True):
     frame it was hidden on until then); the handlers' rebinds pass False (no evaluation inside one).
     """
     request = _BindRequest(ob)
-    return _finish_bind(ob, request, request.build(progress), evaluate)
+    binding = _finish_bind(ob, request, request.build(progress), evaluate)
+    stop_saying_preparing(ob)  # a preparation under way was ended by keeping this binding
+    return binding
 
 
 class _BindRequest:
     """What a bind reads from the object on the main thread, and builds the deformer from anywhere.
 
-    rest: ``(n, 3)`` float32 S; stored: whether the mesh holds it already; layout: the welded mesh and
-    its handles (``core.layout.Layout``); detail_size, rotations, n_handles: the deformer's settings;
-    problems: the sentences about the handles' groups; started: ``time.perf_counter()`` at the start;
-    topology: the ``mesh_data.Topology`` read; stamp, signature, detail_setting: the object's data it
-    was read from (``_matches_the_data``).
+    rest: ``(n, 3)`` float32 S; stored: whether the mesh holds it already; rotations, n_handles: the
+    deformer's settings; problems: the sentences about the handles' groups; started:
+    ``time.perf_counter()`` at the start; topology: the ``mesh_data.Topology`` read; stamp, signature,
+    detail_setting: the object's data it was read from (``_matches_the_data``). ``build`` adds layout,
+    the welded mesh and its handles (``core.layout.Layout``), and detail_size: computed there, beside
+    Blender for a ``Preparation`` (a second of a million-vertex bind).
     """
 
     def __init__(self, ob):
@@ -67,16 +70,11 @@ class _BindRequest:
         triangles = mesh_data.read_triangles(mesh, self.rest)
         if not len(triangles):
             raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
-        weights, self.problems = handle_weights(ob)
-        self.layout = Layout(self.rest, triangles, weights)
-        if self.layout.ids.max() < 0:
-            raise ValueError(
-                f"No handle of {ob.name} has a vertex of weight 1: assign vertices to the handles' groups."
-            )
-        if settings.detail_size_auto:  # rounded as the property stores it, so the setting compares equal
-            self.detail_size = float(np.float32(default_detail_size(self.layout.vertices, self.layout.triangles)))
-        else:
-            self.detail_size = settings.detail_size
+        self._triangles = triangles
+        self._weights, self.problems = handle_weights(ob)
+        self._name = ob.name
+        self._detail_size = None if settings.detail_size_auto else settings.detail_size
+        self.layout = self.detail_size = None
         self.rotations = enums.rotations(settings)
         self.n_handles = len(settings.handles)
         self.topology = mesh_data.Topology(mesh)
@@ -84,8 +82,18 @@ class _BindRequest:
         self.detail_setting = detail_setting(settings)
 
     def build(self, progress=None):
-        """Return the factorised core ``Deformer`` (no Blender data is read: any thread may call it)."""
-        layout = self.layout
+        """Return the factorised core ``Deformer`` (no Blender data is read: any thread may call it).
+
+        Raises ``ValueError`` when no handle has a vertex, or the mesh cannot be bound.
+        """
+        layout = self.layout = Layout(self.rest, self._triangles, self._weights)
+        if layout.ids.max() < 0:
+            raise ValueError(
+                f"No handle of {self._name} has a vertex of weight 1: assign vertices to the handles' groups."
+            )
+        self.detail_size = self._detail_size
+        if self.detail_size is None:  # Auto: rounded as the property stores it, so the setting compares equal
+            self.detail_size = float(np.float32(default_detail_size(layout.vertices, layout.triangles)))
         return Deformer(
             layout.vertices,
             layout.triangles,
@@ -225,8 +233,7 @@ def ensure_binding(ob, wait=True):
         if not (wait or preparation.done()):
             return None
         cache.take_preparation(ob)
-        if settings.message == preparing_sentence(ob):
-            tell(ob, "")
+        stop_saying_preparing(ob)
         return _finish_bind(ob, preparation.request, preparation.deformer(), evaluate=False)
     cache.drop_preparation(ob)  # read from data that has changed since
     if not same_faces:
@@ -241,6 +248,18 @@ def ensure_binding(ob, wait=True):
 def preparing_sentence(ob):
     """Return what ob's panel says while its binding is rebuilt beside the main thread."""
     return f"Preparing the binding of {ob.name} beside Blender: it follows its handles once that is done."
+
+
+def stop_preparing(ob):
+    """End ob's preparation, if any (it no longer follows its Empties), and what the panel says of it."""
+    cache.drop_preparation(ob)
+    stop_saying_preparing(ob)
+
+
+def stop_saying_preparing(ob):
+    """Clear ob's panel line if it says a preparation is under way."""
+    if ob.detail_deform.message == preparing_sentence(ob):
+        tell(ob, "")
 
 
 def _check_faces_unchanged(ob):

@@ -52,8 +52,9 @@ def get(ob):
 
 
 def keep(ob, binding):
-    """Keep binding as ob's (replacing any)."""
+    """Keep binding as ob's (replacing any, and ending one being prepared: a Bind made it moot)."""
     _bindings[ob.session_uid] = binding
+    drop_preparation(ob)
 
 
 def drop(ob):

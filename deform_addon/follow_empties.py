@@ -12,7 +12,8 @@ import time
 
 import bpy
 
-from .binding import bind, prepare
+from . import cache
+from .binding import bind, ensure_binding, prepare, preparing, stop_preparing
 from .live_policy import Settling
 from .messages import tell, tell_warnings
 from .update import update
@@ -31,6 +32,7 @@ def follow_empties_switched(ob, context):
     """Follow Empties changed: bind on switching on if needed (and switch off again on failure)."""
     settings = ob.detail_deform
     if not settings.follow_empties:
+        stop_preparing(ob)  # a binding rebuilt for following is not needed now (Update rebuilds one)
         return
     tell(ob, "")
     try:
@@ -50,15 +52,43 @@ def prepare_followers(scene):
 
     What cannot be read for a bind shows in the object's panel (its first frame says it again).
     """
-    for ob in scene.objects:
-        if ob.type != "MESH" or ob.mode == "EDIT":
-            continue
-        settings = ob.detail_deform
-        if settings.follow_empties and settings.is_bound:
+    for ob in _followers(scene):
+        try:
+            prepare(ob)
+        except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
+            tell(ob, str(error))
+    if not bpy.app.background and not bpy.app.timers.is_registered(take_over_prepared):
+        bpy.app.timers.register(take_over_prepared, first_interval=POLL_SECONDS)
+
+
+def take_over_prepared():
+    """Timer: take over each follower's binding once it is prepared, even if nothing moves, so that the
+    panel stops saying it is being prepared (nothing is written); look again while one is under way.
+
+    Background Blender runs no timers: its frames and updates take the bindings over as they come.
+    """
+    scene = bpy.context.scene
+    if scene is None:
+        return None
+    waiting = False
+    for ob in _followers(scene):
+        if preparing(ob):
+            waiting = True
+        elif cache.preparation(ob) is not None:
             try:
-                prepare(ob)
-            except (ValueError, ReferenceError, RuntimeError) as error:  # a handler must never raise
+                ensure_binding(ob, wait=False)
+            except (ValueError, ReferenceError, RuntimeError) as error:  # a timer must never raise
                 tell(ob, str(error))
+            else:
+                tell_warnings(ob)
+    return POLL_SECONDS if waiting else None
+
+
+def _followers(scene):
+    """Yield scene's bound mesh objects that follow their Empties (not those in Edit Mode)."""
+    for ob in scene.objects:
+        if ob.type == "MESH" and ob.mode != "EDIT" and ob.detail_deform.follow_empties and ob.detail_deform.is_bound:
+            yield ob
 
 
 def update_followers(scene, depsgraph=None, preview=False):
@@ -70,12 +100,8 @@ def update_followers(scene, depsgraph=None, preview=False):
     about, shows in the object's panel, and that object stops following.
     """
     now = clock()
-    for ob in scene.objects:
-        if ob.type != "MESH" or ob.mode == "EDIT":
-            continue
+    for ob in _followers(scene):
         settings = ob.detail_deform
-        if not (settings.follow_empties and settings.is_bound):
-            continue
         try:
             if preview:
                 _settling.write(ob, now, depsgraph)
@@ -113,6 +139,7 @@ def _any_pending(scene):
 
 
 def stop():
-    """Unregister a settle still pending (it must not outlive the add-on)."""
-    if bpy.app.timers.is_registered(settle):
-        bpy.app.timers.unregister(settle)
+    """Unregister the timers still pending (they must not outlive the add-on)."""
+    for timer in (settle, take_over_prepared):
+        if bpy.app.timers.is_registered(timer):
+            bpy.app.timers.unregister(timer)

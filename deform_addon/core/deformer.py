@@ -134,6 +134,8 @@ class Deformer:
         self._mesh_warnings = []
         self._prepare_mesh()
         self.timings["matrices"] = time.perf_counter() - started
+        if progress:
+            progress(0.0)  # the mesh's matrices are built: a caller may stop the bind here
         self.rebind(handle_ids, progress=progress, n_handles=n_handles)
         kernels.warm_up_in_background()  # after the bind: beside it, it slowed the bind by more than it saves
 

@@ -220,3 +220,36 @@ def test_live_edit_started_in_a_window_after_reopening_rebuilds_the_binding_besi
     assert not session.preparing() and "vertices" in session.header()
     session.cancel()
     np.testing.assert_array_equal(positions(ob), saved)
+
+
+def test_a_rebuild_nobody_needs_any_more_ends_and_the_panel_stops_saying_so(empty_scene, tmp_path, glue):
+    """Bind pressed while the binding is rebuilt ends the rebuild (no second binding kept, nothing left
+    to wait for); so does switching Follow Empties off, and the panel's line goes with it."""
+    path, _saved, _empty_name = saved_follower(tmp_path, glue)
+    for end_it in ("bind", "follow off"):
+        with glue.binding.Preparation._one_at_a_time:
+            bpy.ops.wm.open_mainfile(filepath=path)
+            ob = bpy.data.objects["Grid"]
+            preparation = glue.cache.preparation(ob)
+            assert preparation is not None and ob.detail_deform.message
+            activate(ob)
+            if end_it == "bind":
+                assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+            else:
+                ob.detail_deform.follow_empties = False
+        assert glue.cache.preparation(ob) is None and preparation._cancelled
+        assert ob.detail_deform.message == ""
+        assert not glue.live_policy.Settling().pending(ob)
+
+
+def test_a_prepared_binding_is_taken_over_without_a_move_and_nothing_is_written(empty_scene, tmp_path, glue):
+    """In a window a timer takes each follower's binding over once it is ready, so the panel stops saying
+    it is prepared even when nothing moves; the mesh stays exactly as saved."""
+    path, saved, _empty_name = saved_follower(tmp_path, glue)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    glue.cache.preparation(ob).deformer()  # ready
+    assert glue.follow_empties.take_over_prepared() is None  # nothing left to look at again
+    assert glue.cache.get(ob) is not None and glue.cache.preparation(ob) is None
+    assert ob.detail_deform.message == ""
+    np.testing.assert_array_equal(positions(ob), saved)
