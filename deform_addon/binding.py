@@ -72,7 +72,7 @@ class _BindRequest:
             raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
         self._triangles = triangles
         self._weights, self.problems = handle_weights(ob)
-        self._name = ob.name
+        self.name = ob.name
         self._detail_size = None if settings.detail_size_auto else settings.detail_size
         self.layout = self.detail_size = None
         self.rotations = enums.rotations(settings)
@@ -89,7 +89,7 @@ class _BindRequest:
         layout = self.layout = Layout(self.rest, self._triangles, self._weights)
         if layout.ids.max() < 0:
             raise ValueError(
-                f"No handle of {self._name} has a vertex of weight 1: assign vertices to the handles' groups."
+                f"No handle of {self.name} has a vertex of weight 1: assign vertices to the handles' groups."
             )
         self.detail_size = self._detail_size
         if self.detail_size is None:  # Auto: rounded as the property stores it, so the setting compares equal
@@ -162,18 +162,20 @@ class Preparation:
     def __init__(self, request):
         self.request = request
         self._cancelled = False
+        self.started = False  # True once it builds (it may wait for another preparation first)
         self._job = parallel.Beside(self._build)
 
     def _build(self):
         with self._one_at_a_time:
             if self._cancelled:
-                return None
+                raise Cancelled
+            self.started = True
             with parallel.on_one_core():
                 return self.request.build(progress=self._go_on)
 
     def _go_on(self, _fraction):
         if self._cancelled:
-            raise _Cancelled
+            raise Cancelled
 
     def cancel(self):
         """Let the build end at its next step (its object is gone, or another file was opened)."""
@@ -184,12 +186,18 @@ class Preparation:
         return self._job.done()
 
     def deformer(self):
-        """Wait for the deformer and return it; raise the ``ValueError`` its bind raised."""
-        return self._job.result()
+        """Wait for the deformer and return it; raise the ``ValueError`` its bind raised (also for
+        running out of memory, which a large mesh's bind may)."""
+        try:
+            return self._job.result()
+        except MemoryError:
+            raise ValueError(
+                f"{self.request.name} could not be bound: the computer ran out of memory for its factorisation."
+            ) from None
 
 
-class _Cancelled(Exception):
-    """Raised inside a cancelled preparation's build to end it."""
+class Cancelled(Exception):
+    """Raised inside a cancelled preparation's build to end it (and by its ``deformer``)."""
 
 
 def prepare(ob):
@@ -229,6 +237,8 @@ def ensure_binding(ob, wait=True):
         take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
         return binding
     preparation = cache.preparation(ob)
+    if wait and preparation is not None and not preparation.started:
+        preparation = None  # still queued behind another one: binding on the spot, on every core, is sooner
     if preparation is not None and preparation.request.still_fits(ob):
         if not (wait or preparation.done()):
             return None
@@ -245,9 +255,13 @@ def ensure_binding(ob, wait=True):
     return None
 
 
+#: How the panel's line begins while a binding is rebuilt beside the main thread (``preparing_sentence``).
+PREPARING = "Preparing the binding of "
+
+
 def preparing_sentence(ob):
     """Return what ob's panel says while its binding is rebuilt beside the main thread."""
-    return f"Preparing the binding of {ob.name} beside Blender: it follows its handles once that is done."
+    return f"{PREPARING}{ob.name} beside Blender: it follows its handles once that is done."
 
 
 def stop_preparing(ob):
@@ -258,7 +272,7 @@ def stop_preparing(ob):
 
 def stop_saying_preparing(ob):
     """Clear ob's panel line if it says a preparation is under way."""
-    if ob.detail_deform.message == preparing_sentence(ob):
+    if ob.detail_deform.message.startswith(PREPARING):  # also after the object was renamed meanwhile
         tell(ob, "")
 
 

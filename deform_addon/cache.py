@@ -79,7 +79,8 @@ def preparation(ob):
 
 
 def keep_preparation(ob, preparation):
-    """Keep preparation as ob's (replacing any)."""
+    """Keep preparation as ob's (cancelling any it replaces)."""
+    drop_preparation(ob)
     _preparations[ob.session_uid] = preparation
 
 

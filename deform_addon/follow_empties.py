@@ -63,7 +63,8 @@ def prepare_followers(scene):
 
 def take_over_prepared():
     """Timer: take over each follower's binding once it is prepared, even if nothing moves, so that the
-    panel stops saying it is being prepared (nothing is written); look again while one is under way.
+    panel stops saying it is being prepared (the mesh is not written; the binding's properties are);
+    look again while one is under way.
 
     Background Blender runs no timers: its frames and updates take the bindings over as they come.
     """
@@ -76,7 +77,7 @@ def take_over_prepared():
             waiting = True
         elif cache.preparation(ob) is not None:
             try:
-                ensure_binding(ob, wait=False)
+                waiting |= ensure_binding(ob, wait=False) is None  # None: its data changed, rebuilt again
             except (ValueError, ReferenceError, RuntimeError) as error:  # a timer must never raise
                 tell(ob, str(error))
             else:

@@ -10,7 +10,7 @@ import time
 import bpy
 
 from . import cache, handlers, mesh_data, shape_keys
-from .binding import bind, ensure_binding
+from .binding import bind, ensure_binding, stop_preparing
 from .live_policy import SETTLE_SECONDS, Settling  # noqa: F401 (SETTLE_SECONDS: asked as live_edit's, as before)
 from .space import remember_space
 from .update import update
@@ -81,16 +81,24 @@ class LiveSession:
         """Keep the result in the selected rotations (the operator's undo step records it).
 
         A linear preview still showing (Enter pressed right after a move) is replaced by the rigid
-        result first.
+        result first; while the binding is still rebuilt nothing was written, and nothing is (Enter must
+        not wait for a bind).
         """
         ob = self.object()
-        if ob is not None and ob.mode != "EDIT":
+        if ob is not None and ob.mode != "EDIT" and not self.preparing():
             update(ob, only_if_changed=True)
 
     def preparing(self):
         """Return True while the object's binding is being rebuilt beside Blender (nothing written yet)."""
         ob = self.object()
-        return ob is not None and cache.get(ob) is None
+        return ob is not None and cache.preparation(ob) is not None
+
+    def release(self):
+        """End a rebuild of the binding that nothing else waits for (an object that does not follow its
+        Empties): its memory and the panel's line go with it."""
+        ob = self.object()
+        if ob is not None and not ob.detail_deform.follow_empties:
+            stop_preparing(ob)
 
     def header(self):
         """Return the text for the 3D View header while the session runs."""
@@ -157,7 +165,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             except Exception as error:  # never leave a modal running after an unexpected fault
                 status = f"an unexpected {type(error).__name__}: {error}"
             self._report_warnings()
-            if status == "updated" or self._session.preparing():
+            if status == "updated" or (status == "idle" and self._session.preparing()):
                 self._set_header(context, self._session.header())
             elif status != "idle":
                 self._finish(context)
@@ -180,6 +188,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
         self._finish(context)
 
     def _finish(self, context):
+        self._session.release()
         if getattr(self, "_timer", None) is not None:
             context.window_manager.event_timer_remove(self._timer)
             self._timer = None

@@ -10,7 +10,8 @@ import numpy as np
 import scipy.sparse as sp
 
 #: Right sides solved per call: a multiple of the four CHOLMOD solves at once, few enough that the
-#: sparse solution cvxopt returns (16 bytes an entry) stays small beside the basis.
+#: solution (dense through ``nogil_solve``, else sparse from cvxopt at 16 bytes an entry) stays small
+#: beside the basis.
 COLUMNS_PER_SOLVE = 4
 
 

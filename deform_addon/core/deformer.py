@@ -52,9 +52,10 @@ RIGID_ITERATIONS = 8
 #: benchmark's turned handles stretch less with it, at the cost of a factor with the bi-Laplacian's fill.
 RIGID_SMOOTHNESS = 0.1
 
-#: The solver of the rigid steps, which solve once a step: cholespy's solve of three columns is
-#: faster than cvxopt's (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large
-#: again as the bind's.
+#: The solver of a factor of the rigid steps' own where cvxopt's solves hold the interpreter lock (its
+#: Windows wheel): cholespy's solve of three columns is faster than cvxopt's column by column there
+#: (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large again as the
+#: bind's. Elsewhere cvxopt's (``nogil_solve``) is used: cholespy's factor and solves hold the lock.
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
@@ -255,8 +256,8 @@ class Deformer:
             basis_started = time.perf_counter()
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
-            # A large rigid system refactors A_ff's factor in place (Smooth ARAP's system has its
-            # pattern), so that no second factor of that fill is ever alive beside it.
+            # The rigid system refactors A_ff's factor in place (Smooth ARAP's system has its pattern),
+            # so that no second factor of that fill is ever alive beside it (from REFACTOR_ABOVE on).
             above = REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK
             large = len(free) >= above and factor.backend == "cvxopt"
             handover.give(factor if self.rotations == "rigid" and large else None)
@@ -423,9 +424,8 @@ class Deformer:
                     return reusable
             except ValueError:
                 pass  # factored anew below, with the fallback
-        return _factor_with_fallback(
-            matrix, self.warnings if warnings is None else warnings, backend=SOLVE_HEAVY_BACKEND
-        )
+        backend = None if nogil_solve.available() else SOLVE_HEAVY_BACKEND  # cvxopt's solves release the lock
+        return _factor_with_fallback(matrix, self.warnings if warnings is None else warnings, backend=backend)
 
     def rigid_steps(self, transforms):
         """Return a ``RigidSteps``: the Rigid result for ``(H, 4, 4)`` transforms, a step at a time."""

@@ -75,10 +75,14 @@ class Beside:
 
     def __init__(self, call):
         self._outcome = None
-        self._thread = threading.Thread(target=self._run, args=(call,), name="detail_deform_beside", daemon=True)
+        one_core = getattr(_this_thread, "one_core", False)  # the caller's ``on_one_core`` holds there too
+        self._thread = threading.Thread(
+            target=self._run, args=(call, one_core), name="detail_deform_beside", daemon=True
+        )
         self._thread.start()
 
-    def _run(self, call):
+    def _run(self, call, one_core):
+        _this_thread.one_core = one_core
         try:
             self._outcome = (call(), None)
         except BaseException as error:  # raised again in the caller's thread by result()

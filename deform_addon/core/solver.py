@@ -42,10 +42,11 @@ class SparseCholesky:
 
     matrix: scipy sparse, symmetric (only its lower triangle is read); backend: one of ``BACKENDS``,
     the first by default; lower: matrix is already its lower triangle as sorted CSC float64
-    (``lower_triangle``), which is then taken as it is, without a copy (cholespy keeps it, and
-    ``refactor_with_diagonal`` changes its values): a copy and the full matrix would both sit in
-    memory at the peak of a large bind. diagonal: optional ``(n,)``; the factor is then of ``matrix +
-    diag(diagonal)``, and ``refactor_with_diagonal`` can still go back to the matrix itself.
+    (``lower_triangle``), which is then taken as it is, without a copy (cholespy and CHOLMOD called
+    through ``nogil_solve`` keep it, and ``refactor_with_diagonal`` changes its values): a copy and
+    the full matrix would both sit in memory at the peak of a large bind. diagonal: optional ``(n,)``;
+    the factor is then of ``matrix + diag(diagonal)``, and ``refactor_with_diagonal`` can still go
+    back to the matrix itself.
     """
 
     def __init__(self, matrix, backend=None, *, lower=False, diagonal=None):
@@ -71,7 +72,7 @@ class SparseCholesky:
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
         finally:
-            if diagonal is not None:  # the matrix's own values again (cvxopt has its copy)
+            if diagonal is not None:  # the matrix's own values again (the factor has its own)
                 lower_part.data[self._diagonal_at] = self._own_diagonal
         # Where cvxopt factors, it holds the values in the same (column) order, so its copy is all a
         # refactor needs and the scipy one is let go (a second copy of the values); CHOLMOD called
@@ -83,8 +84,8 @@ class SparseCholesky:
         """Become the factor of the matrix it was made with plus ``diag(diagonal)`` (``(n,)``, None for
         the matrix itself); the factor it was is lost.
 
-        The sparsity pattern stays (the diagonal is in it), so cvxopt keeps its symbolic analysis (the
-        fill-reducing ordering) and its matrix, and only redoes the numeric factorisation. Raises
+        The sparsity pattern stays (the diagonal is in it), so a cvxopt factor keeps its symbolic
+        analysis (the fill-reducing ordering) and only redoes the numeric factorisation. Raises
         ``ValueError`` if the sum is not positive definite; the factor is unusable then.
         """
         if self._diagonal_at is None:
@@ -111,7 +112,7 @@ class SparseCholesky:
         """Become the factor of another matrix with the same sparsity pattern; return True if done.
 
         lower: its lower triangle as sorted CSC float64 (``lower_triangle``). cvxopt keeps its symbolic
-        analysis and redoes only the numeric factorisation (``_cvxopt_numeric``), so a second system of
+        analysis and redoes only the numeric factorisation (through ``nogil_solve`` where it can), so a second system of
         the same pattern needs no second factor beside the first. Returns False, changing nothing, where the backend
         is not cvxopt or the pattern differs (factor it anew then). Raises ``ValueError`` if the
         matrix is not positive definite; the factor is unusable then.

@@ -184,6 +184,8 @@ def test_update_after_reopening_takes_the_rebuilt_binding_over(empty_scene, tmp_
     ob = bpy.data.objects["Grid"]
     preparation = glue.cache.preparation(ob)
     assert preparation is not None
+    while not preparation.started:  # one still queued behind another is left for a bind on the spot
+        time.sleep(0.001)
     activate(ob)
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # waits for the rebuild
     assert glue.cache.get(ob).deformer is preparation.deformer() and glue.cache.preparation(ob) is None
@@ -196,7 +198,8 @@ def test_opening_another_file_cancels_a_rebuild_under_way(empty_scene, tmp_path,
         bpy.ops.wm.open_mainfile(filepath=path)
         preparation = glue.cache.preparation(bpy.data.objects["Grid"])
         bpy.ops.wm.read_homefile(use_empty=True)
-    assert preparation.deformer() is None  # it ended without building
+    with pytest.raises(glue.binding.Cancelled):  # it ended without building
+        preparation.deformer()
     assert glue.cache.cached_count() == 0
 
 
@@ -220,6 +223,14 @@ def test_live_edit_started_in_a_window_after_reopening_rebuilds_the_binding_besi
     assert not session.preparing() and "vertices" in session.header()
     session.cancel()
     np.testing.assert_array_equal(positions(ob), saved)
+
+    with glue.binding.Preparation._one_at_a_time:  # ended before its binding is ready (Esc)
+        glue.cache.forget_all()
+        session = glue.live_edit.LiveSession(ob, wait=False)
+        assert session.preparing()
+        session.cancel()
+        session.release()  # what the modal does as it ends
+        assert glue.cache.preparation(ob) is None and ob.detail_deform.message == ""
 
 
 def test_a_rebuild_nobody_needs_any_more_ends_and_the_panel_stops_saying_so(empty_scene, tmp_path, glue):

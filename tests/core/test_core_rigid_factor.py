@@ -41,7 +41,8 @@ def test_a_large_mesh_refactors_the_binds_factor_and_moves_the_same(monkeypatch,
     monkeypatch.setattr(deformer_module, "REFACTOR_ABOVE", threshold)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
     backend = deformer._rigid_system("rest").factor.backend
-    assert backend == ("cvxopt" if threshold == 0 else deformer_module.SOLVE_HEAVY_BACKEND)
+    lock_free = deformer_module.nogil_solve.available()  # a factor of its own is cvxopt's there too
+    assert backend == ("cvxopt" if threshold == 0 or lock_free else deformer_module.SOLVE_HEAVY_BACKEND)
     np.testing.assert_allclose(deformer.deform(case.pose), reference.deform(case.pose), rtol=0, atol=1e-9)
 
 
