@@ -106,13 +106,7 @@ class _BindRequest:
 
     def still_fits(self, ob):
         """Return True if ob's data is still what this request was read from."""
-        settings = ob.detail_deform
-        return (
-            self.stamp == settings.bind_stamp
-            and self.signature == handle_signature(ob)
-            and self.detail_setting == detail_setting(settings)
-            and self.topology.same_as(ob.data)
-        )
+        return _matches_the_data(self, ob) and self.topology.same_as(ob.data)
 
 
 def _finish_bind(ob, request, deformer, evaluate):
@@ -292,8 +286,8 @@ def detail_setting(settings):
 
 
 def _matches_the_data(binding, ob):
-    """Return True if the in-memory binding was built from ob's data as it is (groups, detail size and
-    last bind).
+    """Return True if the in-memory binding (or a ``_BindRequest``: anything with its stamp, signature
+    and detail_setting) was made from ob's data as it is (groups, detail size and last bind).
 
     Undo and redo restore the data of their state, the bind stamp too, but not what is in memory.
     """

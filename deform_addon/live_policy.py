@@ -48,11 +48,11 @@ class Settling:
         depsgraph: where to read the matrices (``update``). Raises ``ValueError`` as ``update`` does.
         """
         settings = ob.detail_deform
+        if enums.rotations(settings) != "rigid" or enums.stage(settings) != "result":
+            return self._write_on_the_spot(ob, now, depsgraph)
         binding = ensure_binding(ob, wait=False)
         if binding is None:  # rebuilt beside the main thread (a file just opened): the mesh shows what it did
             return False
-        if enums.rotations(settings) != "rigid" or enums.stage(settings) != "result":
-            return self._write_on_the_spot(ob, now, depsgraph)
         worker = _worker(binding)
         transforms = handle_transforms(ob, depsgraph)  # read once a tick: the worker gets these too
         shown = binding.shown is not None and np.array_equal(binding.shown[1], transforms)
@@ -98,13 +98,13 @@ class Settling:
     def _write_on_the_spot(self, ob, now, depsgraph):
         """Linear rotations, or another stage: the linear result while a handle moves, the final one at rest."""
         if enums.rotations(ob.detail_deform) != "rigid":
-            return update(ob, only_if_changed=True, depsgraph=depsgraph)
+            return update(ob, only_if_changed=True, depsgraph=depsgraph, wait=False)
         if handles_moved(ob, depsgraph):
             self.moved_at = now
-            return update(ob, only_if_changed=True, depsgraph=depsgraph, rotations="linear")
+            return update(ob, only_if_changed=True, depsgraph=depsgraph, rotations="linear", wait=False)
         if self.seconds_to_rest(now) > 0:
             return False
-        return update(ob, only_if_changed=True, depsgraph=depsgraph)
+        return update(ob, only_if_changed=True, depsgraph=depsgraph, wait=False)
 
 
 def _worker(binding):

@@ -17,14 +17,15 @@ from .space import remember_space, watch
 from .targets import gone
 
 
-def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
+def update(ob, only_if_changed=False, depsgraph=None, rotations=None, wait=True):
     """Write the chosen stage of ob from its Empties' current transforms; return True if written.
 
     only_if_changed: skip the write when neither the stage, the rotations nor any transform changed
     since the last one (the live paths); depsgraph: where to read the matrices (see
     ``poses.handle_transforms``); rotations: ``"linear"`` or ``"rigid"`` instead of the object's
-    setting (the live policy's preview). Raises ``ValueError`` without touching the mesh when it
-    cannot update.
+    setting (the live policy's preview); wait: False for the live paths, which write nothing while
+    the binding is rebuilt beside the main thread (``binding.ensure_binding``). Raises ``ValueError``
+    without touching the mesh when it cannot update.
     """
     started = time.perf_counter()
     settings = ob.detail_deform
@@ -33,7 +34,9 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None):
     transforms = handle_transforms(ob, depsgraph) if settings.is_bound else None
     if only_if_changed and _shows(ob, transforms, rotations):
         return False
-    binding = ensure_binding(ob)
+    binding = ensure_binding(ob, wait=wait)
+    if binding is None:
+        return False
     stage = enums.stage(settings)
     _write(ob, binding, stage_positions(binding, stage, transforms, rotations), (stage, transforms, rotations))
     settings.update_time = time.perf_counter() - started
