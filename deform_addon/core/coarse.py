@@ -7,8 +7,9 @@ vertices are grouped into clusters of about equal size (cells of a grid, split w
 leaves and re-enters a cell), every cluster has one rotation, and the free positions are restricted
 to a blend of one affine map per cluster, ``p_i = sum_c w_ic A_c [x_i - x_c; 1]`` with smooth
 partition-of-unity weights w (a Gaussian of the distance to the centroids of the vertex's cluster and
-its neighbours). The energy, its right side and its fixed vertices are the full system's, projected
-on that subspace (Galerkin), so a step costs a few products with matrices of the clusters' size.
+its neighbours). The energy, its right side and its fixed vertices are the full system's (with
+Smooth ARAP's term, which the full problem's steps leave out on this path: ``arap``), projected on
+that subspace (Galerkin), so a step costs a few products with matrices of the clusters' size.
 
 The full problem then starts from the clusters' rotations, blended to every vertex with the same
 weights: its first step is one solve with them, and a step or two more fit each vertex's own rotation.
@@ -37,17 +38,30 @@ SMALLEST_CLUSTER = 0.3
 class CoarseRigid:
     """The reduced as-rigid-as-possible system of one ``arap.RigidRefinement``.
 
-    system_ff: ``(n_f, n_f)`` sparse, the full system over the free vertices; coupling: ``(n_f, n_u)``
-    its part coupling them to the fixed vertices used; energy: the refinement's ``_SpokesAndRims``
-    over the ``n_f + n_u`` used vertices (free first); rest_t: ``(3, n_f + n_u)`` their rest positions;
+    system_ff: ``(n_f, n_f)`` sparse, the system projected (the refinement's, or Smooth ARAP's where its
+    full problem's steps are plain) over the free vertices; coupling: ``(n_f, n_u)`` its part coupling
+    them to the fixed vertices used; ring, covariance_terms, right_terms: the refinement's
+    ``_SpokesAndRims`` arrays over the ``n_f + n_u`` used vertices (free first), with the right terms
+    of the projected energy; rest_t: ``(3, n_f + n_u)`` their rest positions;
     fixed_handle: ``(n_u,)`` int, the handle of each fixed vertex used; n_handles: H;
     clusters: about how many clusters to make.
     """
 
-    def __init__(self, system_ff, coupling, energy, rest_t, fixed_handle, n_handles, clusters=CLUSTERS):
+    def __init__(
+        self,
+        system_ff,
+        coupling,
+        ring,
+        covariance_terms,
+        right_terms,
+        rest_t,
+        fixed_handle,
+        n_handles,
+        clusters=CLUSTERS,
+    ):
         n_free = system_ff.shape[0]
         n_used = rest_t.shape[1]
-        start, neighbours = energy.ring
+        start, neighbours = ring
         ring = sp.csr_matrix((np.ones(len(neighbours)), neighbours, start), shape=(n_used, n_used))
         free_ring = ring[:n_free][:, :n_free].tocoo()
         rest_free = rest_t[:, :n_free].T
@@ -82,11 +96,10 @@ class CoarseRigid:
         owner_matrix = sp.csr_matrix((np.ones(n_used), (np.arange(n_used), owners)), shape=(n_used, k + n_handles))
         right_maps, free_maps, fixed_maps = [], [], []
         for axis in range(3):
-            right = sp.csr_matrix((energy.right_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
+            right = sp.csr_matrix((right_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
             right_maps.append(subspace.T @ (right @ owner_matrix))
             covariance = (
-                members.T
-                @ sp.csr_matrix((energy.covariance_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
+                members.T @ sp.csr_matrix((covariance_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
             )
             covariance = covariance.tocsc()
             free_maps.append(covariance[:, :n_free] @ subspace)

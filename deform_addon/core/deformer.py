@@ -50,6 +50,7 @@ RIGID_ITERATIONS = 8
 
 #: The weight of Smooth ARAP's smoothness term in the rigid steps (``arap._smooth_system``): the
 #: benchmark's turned handles stretch less with it, at the cost of a factor with the bi-Laplacian's fill.
+#: From ``COARSE_ABOVE`` on it shapes the coarse problem's rotations only (see ``arap``).
 RIGID_SMOOTHNESS = 0.1
 
 #: The solver of a factor of the rigid steps' own where cvxopt's solves hold the interpreter lock (its
@@ -59,7 +60,8 @@ RIGID_SMOOTHNESS = 0.1
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
-#: their system, instead of a factor of their own: at every size where cvxopt's solves release the
+#: their system (Smooth ARAP's has its pattern: below ``COARSE_ABOVE``, with a rigid smoothness above
+#: 0), instead of a factor of their own: at every size where cvxopt's solves release the
 #: interpreter lock (``nogil_solve``). cholespy's solves are faster (an armadillo's Update 50 to 65 ms
 #: against 78 to 82), but its factorisation and its solves hold the lock: a bind built beside Blender
 #: (a file just opened) stopped its main thread 1.1 s in cholespy's factor of a 43k-vertex armadillo,
@@ -208,9 +210,10 @@ class Deformer:
         # release the interpreter lock) and takes the bind's factor once the basis is done with it.
         handover, rigid_build = _Handover(), None
         if self.rotations == "rigid" and len(free):
+            refactors = self._refactors_bind_factor(len(free))
 
             def rigid_factor(matrix):
-                return self._factor_rigid(matrix, handover.take(), warnings)
+                return self._factor_rigid(matrix, handover.take() if refactors else None, warnings)
 
             rigid_build = Beside(
                 partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
@@ -256,11 +259,10 @@ class Deformer:
             basis_started = time.perf_counter()
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
-            # The rigid system refactors A_ff's factor in place (Smooth ARAP's system has its pattern),
-            # so that no second factor of that fill is ever alive beside it (from REFACTOR_ABOVE on).
-            above = REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK
-            large = len(free) >= above and factor.backend == "cvxopt"
-            handover.give(factor if self.rotations == "rigid" and large else None)
+            # The rigid system refactors A_ff's factor in place where it has its pattern, so that no
+            # second factor of that fill is ever alive beside it (``_refactors_bind_factor``).
+            refactors = self.rotations == "rigid" and self._refactors_bind_factor(len(free))
+            handover.give(factor if refactors and factor.backend == "cvxopt" else None)
             del factor
             if pull is not None:
                 identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
@@ -269,6 +271,17 @@ class Deformer:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
         return phi_t
+
+    def _refactors_bind_factor(self, n_free):
+        """Return True if the rigid steps of ``n_free`` free vertices refactor the bind's factor.
+
+        Only Smooth ARAP's full system has the bi-Laplacian's pattern: a large mesh's (from
+        ``COARSE_ABOVE`` on) full steps solve the cotangent Laplacian, a factor of less fill made
+        beside the bind's own, and so does a rigid smoothness of 0.
+        """
+        if self.rigid_smoothness == 0 or n_free >= COARSE_ABOVE:
+            return False
+        return n_free >= (REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK)
 
     def _finish_rebind(self, ids, n_handles, free, constrained, is_handle, warnings, phi_t):
         """Lay out the moves for the new handles and encode the details in the new basis."""

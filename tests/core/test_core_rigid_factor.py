@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from benchmarks.cases import tube_scene
 from deform_addon.core import Deformer
 from deform_addon.core import deformer as deformer_module
+from deform_addon.core.bilaplacian import restrict
 from deform_addon.core.solver import SparseCholesky, lower_triangle
 
 
@@ -77,3 +78,23 @@ def test_a_rebind_that_fails_while_its_rigid_system_is_built_beside_it_ends_and_
         deformer.rebind(fewer, progress=interrupted)
     assert not [thread for thread in threading.enumerate() if thread.name == "detail_deform_beside"]
     np.testing.assert_array_equal(deformer.deform(case.pose), before)
+
+
+def test_with_a_coarse_problem_the_full_steps_solve_the_cotangent_system_and_the_coarse_one_keeps_smooth_arap(
+    monkeypatch,
+):
+    """On the coarse path (large meshes) Smooth ARAP's term shapes the rotations the coarse problem
+    settles on, and the full problem's step solves the plain cotangent system with them: a factor of
+    the Laplacian's fill of its own, not the bind's refactored."""
+    case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=24)
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+    smooth = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    free = smooth._compact[smooth._free]
+    stiffness = restrict(-smooth._operators.cotangent, free, free)
+    values = np.random.default_rng(1).normal(size=(len(free), 3))
+    np.testing.assert_allclose(smooth._rigid_system("rest").factor.solve(stiffness @ values), values, atol=1e-8)
+    plain = Deformer(
+        case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid", rigid_smoothness=0.0
+    )
+    moved = np.abs(smooth.deform(case.pose) - plain.deform(case.pose)).max() / np.ptp(case.vertices)
+    assert 1e-5 < moved < 0.05
