@@ -77,6 +77,11 @@ class CoarseRigid:
             rest_free, self.labels, self.centroids, free_ring, spacing
         )
         self._near_owner = np.repeat(np.arange(k), np.diff(self._near.indptr))  # the row of each pair
+        # The weights by pair of clusters (the vertex's own, the one weighed), on the weights' arrays:
+        # a blend takes each pair's quaternion on its own cluster's hemisphere through one product.
+        self._pair_weights = sp.csr_matrix(
+            (self.weights.data, self._pair_of_weight, self.weights.indptr), shape=(n_free, self._near.nnz)
+        )
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
 
         reduced = (subspace.T @ (system_ff @ subspace)).tocsc()
@@ -124,13 +129,9 @@ class CoarseRigid:
         Each quaternion enters on the hemisphere of the vertex's own cluster's, so that q and -q (the
         same rotation) do not cancel: the sign is one per pair of neighbouring clusters.
         """
-        near = self._near
-        pair_sign = _hemisphere_signs(cluster_quaternions[:, near.indices], cluster_quaternions[:, self._near_owner])
-        local = self.weights
-        signed = sp.csr_matrix(
-            (local.data * pair_sign[self._pair_of_weight], local.indices, local.indptr), shape=local.shape
-        )
-        blended = signed @ cluster_quaternions.T  # (n_f, 4)
+        weighed = cluster_quaternions[:, self._near.indices]  # (4, pairs)
+        signed = weighed * _hemisphere_signs(weighed, cluster_quaternions[:, self._near_owner])
+        blended = self._pair_weights @ signed.T  # (n_f, 4)
         rows, handles, weights = self._near_handle
         handle = handle_quaternions[:, handles]
         signs = _hemisphere_signs(handle, cluster_quaternions[:, self.labels[rows]])
