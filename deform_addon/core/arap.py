@@ -267,17 +267,16 @@ class _SpokesAndRims:
         weights = np.asarray(weights, dtype=np.float64).T  # (3, m), by corner
         start, end = np.roll(corners, -1, axis=0), np.roll(corners, -2, axis=0)
         rest_edges = rest_t[:, end] - rest_t[:, start]  # [axis, k, t]: from corner k + 1 to k + 2
-        # The pairs (owner r, member c) of every triangle, then Smooth ARAP's pairs: the closed rings.
+        # The pairs (owner r, member c) of every triangle, and Smooth ARAP's pairs: the closed rings.
         rows = _thrice(corners, 1).astype(np.int32)
         cols = _thrice(corners, 0).astype(np.int32)
-        smooth_rows, smooth_cols, smooth_values = smooth_right if smooth_right is not None else ((), (), None)
-        rows, cols = (
-            np.concatenate([rows, np.asarray(smooth_rows, np.int32)]),
-            np.concatenate([cols, np.asarray(smooth_cols, np.int32)]),
-        )
-        pairs_of_triangles = 9 * corners.shape[1]
-        ring = None
-        terms = {"covariance": [], "right": [], "smooth": []}
+        pair_sets = [(rows, cols)]
+        if smooth_right is not None:
+            pair_sets.append(tuple(np.asarray(ends, np.int32) for ends in smooth_right[:2]))
+        # Where each pair sits in the rings, found once; every term is then a sum by those places.
+        self.ring, places = _ring_places(pair_sets, n)
+        r = len(self.ring[1])
+        terms = {"covariance": [], "right": []}
         for axis in range(3):  # one axis at a time: the (9m,) values of all six at once would double the peak
             weighted = weights * rest_edges[axis]  # c_k e_k[axis], (3, m)
             # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
@@ -286,21 +285,13 @@ class _SpokesAndRims:
             s_a = rest_t[axis][corners]
             w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
             out_of_corner = w_ab * (s_a - np.roll(s_a, -1, axis=0)) + w_ac * (s_a - np.roll(s_a, -2, axis=0))
-            values = {"covariance": _thrice(at_corner, 0), "right": _thrice(out_of_corner, 1) / 3.0}  # h: by owner
-            if smooth_values is not None:  # the pattern stays the covariance's: zeros on the other pairs
-                extra = len(smooth_values[axis])
-                values = {name: np.concatenate([v, np.zeros(extra)]) for name, v in values.items()}
-                values["smooth"] = np.concatenate([np.zeros(pairs_of_triangles), smooth_values[axis]])
-            for name, v in values.items():
-                matrix = sp.csr_matrix((v, (rows, cols)), shape=(n, n))
-                matrix.sort_indices()
-                if ring is None:
-                    ring = (matrix.indptr.astype(np.int32), matrix.indices.astype(np.int32))
-                terms[name].append(matrix.data)
-        self.ring = ring
-        stacked = {name: np.ascontiguousarray(np.stack(values)) for name, values in terms.items() if values}
-        self.covariance_terms, self.right_terms = stacked["covariance"], stacked["right"]
-        self.smooth_terms = stacked.get("smooth")
+            terms["covariance"].append(np.bincount(places[0], weights=_thrice(at_corner, 0), minlength=r))
+            terms["right"].append(np.bincount(places[0], weights=_thrice(out_of_corner, 1), minlength=r) / 3.0)  # h
+        self.covariance_terms, self.right_terms = (np.ascontiguousarray(np.stack(terms[name])) for name in terms)
+        self.smooth_terms = None
+        if smooth_right is not None:
+            smooth_values = smooth_right[2]
+            self.smooth_terms = np.stack([np.bincount(places[1], weights=v, minlength=r) for v in smooth_values])
         self._n = n
         self._matrices = None  # the numpy code's sparse matrices of the covariance, built on first use
         lengths_sq = (rest_edges**2).sum(axis=0)  # (3, m)
@@ -353,6 +344,24 @@ def _smooth_system(stiffness, mass, rest_t, n_free, smoothness):
     free_rows = to_mass[:n_free].tocoo()
     values = smoothness * free_rows.data * laplacians[free_rows.col].T  # (3, e): l (K M^-1)_ij (K s)_j
     return system, (free_rows.row, free_rows.col, values)
+
+
+def _ring_places(pair_sets, n):
+    """Return the closed rings of pairs (owner r, member c) over n vertices, as the CSR arrays
+    ``(n + 1,)`` and ``(r,)`` int32 (each ring sorted), and for each set of pairs the ``(e,)`` places
+    of its pairs in them.
+
+    pair_sets: ``(rows (e,), cols (e,))`` int32 arrays, pairs repeated as often as they occur. One CSR
+    conversion gives the rings; a pair's place is found by its key ``r n + c`` among the rings' sorted
+    keys (a mesh's pairs come in runs of nearby keys, so that search is quick and releases the lock).
+    """
+    all_rows, all_cols = (np.concatenate([pairs[i] for pairs in pair_sets]) for i in (0, 1))
+    pattern = sp.csr_matrix((np.ones(len(all_rows)), (all_rows, all_cols)), shape=(n, n))
+    pattern.sort_indices()
+    del all_rows, all_cols
+    ring_keys = pattern.tocoo().row.astype(np.int64) * n + pattern.indices
+    places = [np.searchsorted(ring_keys, rows.astype(np.int64) * n + cols) for rows, cols in pair_sets]
+    return (pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)), places
 
 
 def _fixed_in_reach(triangles, free, fixed, n):

@@ -261,8 +261,12 @@ class Deformer:
             self.timings["basis"] = time.perf_counter() - basis_started
             # The rigid system refactors A_ff's factor in place where it has its pattern, so that no
             # second factor of that fill is ever alive beside it (``_refactors_bind_factor``).
-            refactors = self.rotations == "rigid" and self._refactors_bind_factor(len(free))
-            handover.give(factor if refactors and factor.backend == "cvxopt" else None)
+            refactors = (
+                self.rotations == "rigid" and self._refactors_bind_factor(len(free)) and factor.backend == "cvxopt"
+            )
+            handover.give(factor if refactors else None)
+            if not refactors:
+                factor.release()  # beside the lock, where a bind may run beside Blender's main thread
             del factor
             if pull is not None:
                 identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T

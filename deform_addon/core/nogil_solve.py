@@ -103,7 +103,7 @@ def _load_library():
             solve, free = library.cholmod_l_solve, library.cholmod_l_free_dense
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
             factorize, analyze = library.cholmod_l_factorize, library.cholmod_l_analyze
-            free_factor = library.cholmod_l_free_factor
+            free_factor, allocate_factor = library.cholmod_l_free_factor, library.cholmod_l_allocate_factor
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
@@ -112,6 +112,7 @@ def _load_library():
         factorize.restype = ctypes.c_int
         analyze.argtypes, analyze.restype = [ctypes.POINTER(_Sparse), ctypes.c_void_p], ctypes.c_void_p
         free_factor.argtypes, free_factor.restype = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p], ctypes.c_int
+        allocate_factor.argtypes, allocate_factor.restype = [ctypes.c_size_t, ctypes.c_void_p], ctypes.c_void_p
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
@@ -171,7 +172,8 @@ _set_pointer.argtypes, _set_pointer.restype = [ctypes.py_object, ctypes.c_void_p
 
 
 def _solve_with(library, factor, right_sides):
-    """Return ``(n, k)`` X for the ``(n, k)`` float64 right sides, or None if CHOLMOD gave no result."""
+    """Return ``(n, k)`` X (in Fortran order) for the ``(n, k)`` float64 right sides, or None if CHOLMOD
+    gave no result."""
     b = np.asfortranarray(right_sides, dtype=np.float64)
     rows, columns = b.shape
     pointer = _factor_pointer(factor)
@@ -182,7 +184,9 @@ def _solve_with(library, factor, right_sides):
         return None
     try:
         values = ctypes.cast(solution.contents.x, ctypes.POINTER(ctypes.c_double))
-        return np.ctypeslib.as_array(values, shape=(columns, rows)).T.copy()
+        # Column by column, as CHOLMOD gives it: a transposing copy would hold the lock (100 ms and
+        # more for a million-vertex basis's four columns, in a bind beside Blender's main thread).
+        return np.ctypeslib.as_array(values, shape=(columns, rows)).copy().T
     finally:
         library.cholmod_l_free_dense(ctypes.byref(solution), common)
 
@@ -227,6 +231,19 @@ def _analyze_with(library, lower):
     _set_pointer(holder, analysed)
     library.cholmod_l_free_factor(ctypes.byref(own), common.buffer)
     return holder
+
+
+def _release_with(library, factor):
+    """Free the CHOLMOD factor a cvxopt factor object holds, leaving it an empty one; return False if
+    none could be made to leave in its place (the factor is then kept)."""
+    common = _common(library)
+    empty = library.cholmod_l_allocate_factor(1, common)
+    if not empty:
+        return False
+    held = ctypes.c_void_p(_factor_pointer(factor))
+    _set_pointer(factor, empty)  # cvxopt frees this one with the object
+    library.cholmod_l_free_factor(ctypes.byref(held), common)
+    return True
 
 
 def _factorize_with(library, factor, lower):
@@ -306,6 +323,18 @@ def factorize(factor, lower):
     if not available():
         return None
     return _factorize_with(_state["library"], factor, lower)
+
+
+def release(factor):
+    """Free a cvxopt CHOLMOD ``factor``'s memory with the interpreter lock released; return True if done.
+
+    Freeing a large factor takes a while (150 to 200 ms for a million-vertex bind's, in cvxopt's own
+    destructor, which holds the lock). The object is left holding an empty factor: do not solve with
+    it again.
+    """
+    if not available():
+        return False
+    return _release_with(_state["library"], factor)
 
 
 def solve(factor, right_sides):

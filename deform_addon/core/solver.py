@@ -108,6 +108,13 @@ class SparseCholesky:
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
+    def release(self):
+        """Free the factor now, with the interpreter lock released where ``nogil_solve`` can (a large
+        factor's free holds it for a while otherwise); the object cannot solve afterwards."""
+        factor, self._factor = self._factor, None
+        if self.backend == "cvxopt" and factor is not None:
+            nogil_solve.release(factor)
+
     def refactor_values(self, lower):
         """Become the factor of another matrix with the same sparsity pattern; return True if done.
 
@@ -152,7 +159,7 @@ class SparseCholesky:
         if sp.issparse(right_sides) and self.backend == "cvxopt" and not nogil_solve.available():
             columns = _cvxopt_triplets(right_sides.astype(np.float64))
             return _cvxopt_solve_columns(self._factor, columns, right_sides.shape)
-        b = right_sides.toarray() if sp.issparse(right_sides) else np.asarray(right_sides, dtype=np.float64)
+        b = right_sides.toarray(order="F") if sp.issparse(right_sides) else np.asarray(right_sides, dtype=np.float64)
         if self.backend == "cvxopt":
             solved = nogil_solve.solve(self._factor, b.reshape(self.size, -1))
             if solved is not None:

@@ -110,3 +110,19 @@ def test_another_thread_runs_while_a_large_system_is_analysed():
     nogil_solve.analyze(lower)
     one_analysis = time.perf_counter() - started
     assert longest_wait_beside(lambda: [nogil_solve.analyze(lower) for _ in range(3)]) < 0.5 * one_analysis
+
+
+def test_a_released_factor_is_freed_beside_the_lock_and_its_object_ends_without_fault():
+    """A bind frees its factor when its basis is done: a million-vertex factor's free held the lock
+    150 to 200 ms in cvxopt's destructor, while the bind ran beside Blender's main thread."""
+    matrix = grid_laplacian(30, 0.01)
+    factor = SparseCholesky(matrix, "cvxopt")
+    held = factor._factor
+    factor.release()
+    assert factor._factor is None
+    order = nogil_solve.ctypes.c_size_t.from_address(nogil_solve._factor_pointer(held)).value  # cholmod_factor.n
+    assert order == 1  # the object holds the empty factor left in its place, which cvxopt frees with it
+    del held
+    fresh = SparseCholesky(matrix, "cvxopt")  # the library's state is sound afterwards
+    right = np.ones(matrix.shape[0])
+    np.testing.assert_allclose(matrix @ fresh.solve(right), right, atol=1e-10)
