@@ -16,8 +16,16 @@ import numpy as np
 
 from . import cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
-from .checks import check_can_deform, check_mesh_not_bound_elsewhere, check_rest_fits, handle_signature, handle_weights
+from .checks import (
+    check_can_deform,
+    check_mesh_not_bound_elsewhere,
+    check_rest_fits,
+    handle_signature,
+    handle_weights,
+    unheld_handles,
+)
 from .core import Deformer, parallel
+from .core.deformer import handles_without_vertex_warning
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
 from .messages import tell
@@ -47,7 +55,8 @@ class _BindRequest:
     """What a bind reads from the object on the main thread, and builds the deformer from anywhere.
 
     rest: ``(n, 3)`` float32 S; stored: whether the mesh holds it already; rotations, n_handles: the
-    deformer's settings; problems: the sentences about the handles' groups; started:
+    deformer's settings; weights: ``(H, n)`` the handles' groups' weights, group_names: their names,
+    problems: the sentences about them; started:
     ``time.perf_counter()`` at the start; topology: the ``mesh_data.Topology`` read; stamp, signature,
     detail_setting: the object's data it was read from (``_matches_the_data``). ``build`` adds layout,
     the welded mesh and its handles (``core.layout.Layout``), and detail_size: computed there, beside
@@ -71,7 +80,8 @@ class _BindRequest:
         if not len(triangles):
             raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
         self._triangles = triangles
-        self._weights, self.problems = handle_weights(ob)
+        self.weights, self.problems = handle_weights(ob)
+        self.group_names = [item.vertex_group for item in settings.handles]
         self.name = ob.name
         self._detail_size = None if settings.detail_size_auto else settings.detail_size
         self.layout = self.detail_size = None
@@ -86,7 +96,7 @@ class _BindRequest:
 
         Raises ``ValueError`` when no handle has a vertex, or the mesh cannot be bound.
         """
-        layout = self.layout = Layout(self.rest, self._triangles, self._weights)
+        layout = self.layout = Layout(self.rest, self._triangles, self.weights)
         if layout.ids.max() < 0:
             raise ValueError(
                 f"No handle of {self.name} has a vertex of weight 1: assign vertices to the handles' groups."
@@ -119,7 +129,11 @@ def _finish_bind(ob, request, deformer, evaluate):
     if not request.stored:
         mesh_data.store_rest(mesh, request.rest)
     passed_over = take_new_bind_poses(ob, retake_unusable=True)
-    warnings = request.problems + passed_over + deformer.warnings
+    # The core counts handles from 0 and knows nothing of groups: its sentence about handles with no
+    # vertex is told by the panel's numbers and the groups' names instead.
+    unheld = unheld_handles(request.group_names, request.weights, request.layout.blend_handles, deformer.empty_handles)
+    told_by_core = handles_without_vertex_warning(deformer.empty_handles)
+    warnings = request.problems + unheld + passed_over + [w for w in deformer.warnings if w != told_by_core]
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,

@@ -2,6 +2,7 @@
 sentence for the artist, and reads the handles' vertex groups (what a bind is built from)."""
 
 import bpy
+import numpy as np
 
 from . import mesh_data
 
@@ -85,3 +86,29 @@ def handle_weights(ob):
         elif not (row > 0).any():
             problems.append(f"Handle {number}: the vertex group '{item.vertex_group}' has no vertex.")
     return weights, problems
+
+
+def unheld_handles(group_names, weights, blend_handles, empty_handles):
+    """Return sentences for the handles that hold no vertex although their group weighs some.
+
+    group_names: each handle's vertex group; weights: ``(H, n)`` those groups' weights
+    (``handle_weights``, whose sentences tell the groups that weigh none); blend_handles: the handle
+    of each partly weighted vertex (``core.layout.Layout``); empty_handles: the core's handles with
+    no vertex, counted from 0 (the panel counts from 1).
+    """
+    problems = []
+    for handle in np.asarray(empty_handles).tolist():
+        if handle >= len(group_names) or not (weights[handle] > 0).any():
+            continue  # no group, or a group with no vertex: handle_weights said so
+        number, group = handle + 1, group_names[handle]
+        if np.isin(handle, blend_handles):
+            problems.append(
+                f"Handle {number}: no vertex of the group '{group}' has weight 1, so none is held to its Empty "
+                "(its vertices of smaller weight follow it in part)."
+            )
+        else:
+            problems.append(
+                f"Handle {number} moves nothing: every vertex of the group '{group}' weighs more in another "
+                "handle's group (or as much, in one listed before it)."
+            )
+    return problems

@@ -203,7 +203,7 @@ class Deformer:
             )
         empty = np.setdiff1d(np.arange(n_handles), ids[is_handle])
         if len(empty):
-            warnings.append(f"Handles {empty.tolist()} have no vertex; their transforms have no effect.")
+            warnings.append(handles_without_vertex_warning(empty))
 
         self.timings["detail size"] = 0.0
         # With Rigid rotations the rigid system is built beside the bind's factorisations (they
@@ -227,6 +227,8 @@ class Deformer:
                 rigid_build.wait()
             raise
         self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
+        #: ``(k,)`` int: the handles with no vertex (the warning ``handles_without_vertex_warning`` gives).
+        self.empty_handles = empty
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
         if progress:
@@ -684,6 +686,11 @@ class RigidSteps:
             if self._iterate is not None:
                 self._work[:, : len(deformer._free)] = self._iterate.free_positions
             return deformer._gather(self._work, out)
+
+
+def handles_without_vertex_warning(handles):
+    """Return the sentence of ``Deformer.warnings`` about the handles ``(k,)`` int that have no vertex."""
+    return f"Handles {np.asarray(handles).tolist()} have no vertex; their transforms have no effect."
 
 
 def _conjugate(quaternions):

@@ -118,6 +118,21 @@ def test_emptied_group_and_handle_without_group_are_reported(empty_scene, glue):
     assert "has no vertex" in warnings and "has no vertex group" in warnings
 
 
+def test_a_handle_that_holds_no_vertex_is_told_by_its_panel_number_and_why(empty_scene, glue):
+    """The core counts handles from 0 and says only that a handle has no vertex; the artist reads the
+    panel's number, the group, and the reason: partial weights only, or every vertex another handle's."""
+    ob, _empty, vertices = two_handle_grid()
+    tip = np.flatnonzero(vertices[:, 0] > 0.7).tolist()
+    ob.vertex_groups["tip"].add(tip, 0.5, "REPLACE")
+    again = ob.detail_deform.handles.add()
+    again.vertex_group = "fixed"  # the first handle's group: the first handle keeps every vertex
+    binding = glue.binding.bind(ob)
+    warnings = " ".join(binding.unreported_warnings)
+    assert "Handle 2: no vertex of the group 'tip' has weight 1" in warnings
+    assert "Handle 3 moves nothing: every vertex of the group 'fixed'" in warnings
+    assert "Handles [" not in warnings
+
+
 def test_no_usable_handle_refuses_and_leaves_the_object_as_it_was(empty_scene, glue):
     ob, _empty, vertices = two_handle_grid()
     for group in list(ob.vertex_groups):
