@@ -114,9 +114,9 @@ class _BindRequest:
             n_handles=self.n_handles,
         )
 
-    def still_fits(self, ob):
-        """Return True if ob's data is still what this request was read from."""
-        return _matches_the_data(self, ob) and self.topology.same_as(ob.data)
+    def faces_still_fit(self, ob):
+        """Return True if ob's faces are still the ones this request was read from."""
+        return self.topology.same_as(ob.data)
 
 
 def _finish_bind(ob, request, deformer, evaluate):
@@ -247,12 +247,15 @@ def ensure_binding(ob, wait=True):
     preparation = cache.preparation(ob)
     if wait and preparation is not None and not preparation.started:
         preparation = None  # still queued behind another one: binding on the spot, on every core, is sooner
-    if preparation is not None and preparation.request.still_fits(ob):
+    if preparation is not None and _matches_the_data(preparation.request, ob):
         if not (wait or preparation.done()):
+            # Its faces are compared once, when it is taken over: every corner of the mesh, 17 ms a
+            # poll at a million vertices, on the main thread beside the preparation's build.
             return None
-        cache.take_preparation(ob)
-        stop_saying_preparing(ob)
-        return _finish_bind(ob, preparation.request, preparation.deformer(), evaluate=False)
+        if preparation.request.faces_still_fit(ob):
+            cache.take_preparation(ob)
+            stop_saying_preparing(ob)
+            return _finish_bind(ob, preparation.request, preparation.deformer(), evaluate=False)
     cache.drop_preparation(ob)  # read from data that has changed since
     if not same_faces:
         _check_faces_unchanged(ob)

@@ -264,3 +264,28 @@ def test_a_prepared_binding_is_taken_over_without_a_move_and_nothing_is_written(
     assert glue.cache.get(ob) is not None and glue.cache.preparation(ob) is None
     assert ob.detail_deform.message == ""
     np.testing.assert_array_equal(positions(ob), saved)
+
+
+def test_a_rebuild_read_from_faces_changed_since_is_not_taken_over(empty_scene, tmp_path, glue):
+    """A live path asks for a binding under rebuild on every tick, and its faces are compared only
+    when it is ready (every corner: 17 ms a tick at a million vertices): faces changed meanwhile (here
+    by a script) still keep the rebuild from being taken over, and the artist is told."""
+    import bmesh  # importable once bpy is
+
+    path, saved, _empty_name = saved_follower(tmp_path, glue)
+    with glue.binding.Preparation._one_at_a_time:  # the rebuild waits until the faces change
+        bpy.ops.wm.open_mainfile(filepath=path)
+        ob = bpy.data.objects["Grid"]
+        preparation = glue.cache.preparation(ob)
+        assert glue.binding.ensure_binding(ob, wait=False) is None  # under way
+        mesh = bmesh.new()
+        mesh.from_mesh(ob.data)
+        mesh.faces.ensure_lookup_table()
+        bmesh.ops.delete(mesh, geom=[mesh.faces[0]], context="FACES_ONLY")
+        mesh.to_mesh(ob.data)
+        mesh.free()
+    preparation.deformer()  # ready
+    with pytest.raises(ValueError, match="faces of Grid changed"):
+        glue.binding.ensure_binding(ob, wait=False)
+    assert glue.cache.get(ob) is None and glue.cache.preparation(ob) is None
+    np.testing.assert_array_equal(positions(ob), saved)
