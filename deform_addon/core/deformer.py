@@ -70,7 +70,9 @@ SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 REFACTOR_ABOVE = 0
 
 #: ``REFACTOR_ABOVE`` where cvxopt's solves cannot release the lock (cvxopt's Windows wheel): its own
-#: solve, a column at a time, would hold it longer than cholespy's does, up to about this size.
+#: solve, a column at a time, would hold it longer than cholespy's does, up to about this size. Above
+#: ``COARSE_ABOVE`` the rigid steps have a factor of their own anyway, so there cholespy's is used at
+#: every size.
 REFACTOR_ABOVE_HOLDING_LOCK = 400_000
 
 #: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of

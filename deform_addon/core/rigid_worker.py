@@ -18,9 +18,8 @@ every tick and takes whatever the worker has finished, without waiting for it:
 The work runs on a thread of its own, started when a pose is posted and ended when nothing is left
 to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
 loops release the interpreter lock, and so do the solves of cvxopt's factors (``nogil_solve``);
-cholespy's, which the rigid steps use only where cvxopt's cannot release it (its Windows wheel, under
-``deformer.REFACTOR_ABOVE_HOLDING_LOCK`` free vertices), do not, so there the caller's thread can
-still wait for up to one of those at a time.
+cholespy's, which the rigid steps use only where cvxopt's cannot release it (its Windows wheel), do
+not, so there the caller's thread can still wait for up to one of those at a time.
 """
 
 import threading
