@@ -224,6 +224,7 @@ def assemble(bench, page, images, now=None, version=None, revision=None, package
     """
     bench, page, images = Path(bench), Path(page), Path(images)
     now = now or datetime.datetime.now(datetime.UTC)
+    revision = revision or commit()  # before the pictures are copied, which would mark the checkout changed
     parts, copied, missing = [], [], []
     for section in SECTIONS:
         text, pictures = section_text(section, bench, images, page)
@@ -237,7 +238,7 @@ def assemble(bench, page, images, now=None, version=None, revision=None, package
         "# Benchmarks",
         "",
         f"Generated on {now:%Y-%m-%d %H:%M} UTC from the outputs in `{bench_name(bench)}/`, in a checkout of "
-        f"Detail Deform {version or addon_version()} at commit {revision or commit()}. Installed there: "
+        f"Detail Deform {version or addon_version()} at commit {revision}. Installed there: "
         f"{packages or package_versions()}. Each section names the machine and the date of its own run. "
         f"`make bench` runs the {len(SECTIONS)} benchmarks below and then writes this page; the figures are what "
         "they printed, on that machine that day.",
