@@ -103,8 +103,8 @@ def unheld_handles(group_names, weights, blend_handles, empty_handles):
         number, group = handle + 1, group_names[handle]
         if np.isin(handle, blend_handles):
             problems.append(
-                f"Handle {number}: no vertex of the group '{group}' has weight 1, so none is held to its Empty "
-                "(its vertices of smaller weight follow it in part)."
+                f"Handle {number}: no vertex of the group '{group}' is held to its Empty (a vertex is held by "
+                "the handle that weighs it 1, the first such one); its vertices of smaller weight follow it in part."
             )
         else:
             problems.append(

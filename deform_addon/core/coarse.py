@@ -38,13 +38,13 @@ SMALLEST_CLUSTER = 0.3
 class CoarseRigid:
     """The reduced as-rigid-as-possible system of one ``arap.RigidRefinement``.
 
-    system_ff: ``(n_f, n_f)`` sparse, the system projected (the refinement's, or Smooth ARAP's where its
-    full problem's steps are plain) over the free vertices; coupling: ``(n_f, n_u)`` its part coupling
-    them to the fixed vertices used; ring, covariance_terms, right_terms: the refinement's
-    ``_SpokesAndRims`` arrays over the ``n_f + n_u`` used vertices (free first), with the right terms
-    of the projected energy; rest_t: ``(3, n_f + n_u)`` their rest positions;
-    fixed_handle: ``(n_u,)`` int, the handle of each fixed vertex used; n_handles: H;
-    clusters: about how many clusters to make.
+    system_ff: ``(n_f, n_f)`` sparse, the system projected over the free vertices (Smooth ARAP's where
+    its weight l > 0, else the cotangent one; the full problem's step solves the cotangent one);
+    coupling: ``(n_f, n_u)`` its part coupling them to the fixed vertices used; ring,
+    covariance_terms, right_terms: the refinement's ``_SpokesAndRims`` arrays over the ``n_f + n_u``
+    used vertices (free first), with the right terms of the projected energy; rest_t:
+    ``(3, n_f + n_u)`` their rest positions; fixed_handle: ``(n_u,)`` int, the handle of each fixed
+    vertex used; n_handles: H; clusters: about how many clusters to make.
     """
 
     def __init__(
@@ -73,14 +73,14 @@ class CoarseRigid:
         self.centroids = (members.T @ rest_free) / counts[:, None]  # (k, 3)
         self._members = members
         self._counts = counts
-        self.weights, self._near, self._pair_of_weight = _blend_weights(
+        self.weights, self._near, pair_of_weight = _blend_weights(
             rest_free, self.labels, self.centroids, free_ring, spacing
         )
         self._near_owner = np.repeat(np.arange(k), np.diff(self._near.indptr))  # the row of each pair
         # The weights by pair of clusters (the vertex's own, the one weighed), on the weights' arrays:
         # a blend takes each pair's quaternion on its own cluster's hemisphere through one product.
         self._pair_weights = sp.csr_matrix(
-            (self.weights.data, self._pair_of_weight, self.weights.indptr), shape=(n_free, self._near.nnz)
+            (self.weights.data, pair_of_weight, self.weights.indptr), shape=(n_free, self._near.nnz)
         )
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
 

@@ -61,19 +61,15 @@ SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
 #: their system (Smooth ARAP's has its pattern: below ``COARSE_ABOVE``, with a rigid smoothness above
-#: 0), instead of a factor of their own: at every size where cvxopt's solves release the
-#: interpreter lock (``nogil_solve``). cholespy's solves are faster (an armadillo's Update 50 to 65 ms
-#: against 78 to 82), but its factorisation and its solves hold the lock: a bind built beside Blender
-#: (a file just opened) stopped its main thread 1.1 s in cholespy's factor of a 43k-vertex armadillo,
-#: and a drag's solves 50 to 80 ms at 160k. The refactor is also quicker than cholespy's factor and needs
-#: no second one (the armadillo's bind 3.1 to 3.8 s -> 1.8 to 2.0 s).
+#: 0), instead of a factor of their own, where cvxopt's solves release the interpreter lock
+#: (``nogil_solve``); 0, every such size, and a knob for the tests. cholespy's solves are faster (an
+#: armadillo's Update 50 to 65 ms against 78 to 82), but its factorisation and its solves hold the
+#: lock: a bind built beside Blender (a file just opened) stopped its main thread 1.1 s in cholespy's
+#: factor of a 43k-vertex armadillo, and a drag's solves 50 to 80 ms at 160k. The refactor is also
+#: quicker than cholespy's factor and needs no second one (the armadillo's bind 3.1 to 3.8 s -> 1.8
+#: to 2.0 s). Where cvxopt's solves hold the lock (its Windows wheel), its own solve, a column at a
+#: time, would hold it longer than cholespy's: the rigid steps have cholespy's factor there.
 REFACTOR_ABOVE = 0
-
-#: ``REFACTOR_ABOVE`` where cvxopt's solves cannot release the lock (cvxopt's Windows wheel): its own
-#: solve, a column at a time, would hold it longer than cholespy's does, up to about this size. Above
-#: ``COARSE_ABOVE`` the rigid steps have a factor of their own anyway, so there cholespy's is used at
-#: every size.
-REFACTOR_ABOVE_HOLDING_LOCK = 400_000
 
 #: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of
 #: ``coarse.CLUSTERS`` clusters (``COARSE_STEPS`` steps there), then takes ``FINE_STEPS`` steps of the
@@ -242,7 +238,8 @@ class Deformer:
         ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
 
         The factor goes to ``handover`` when the basis is done with it, where the rigid steps can
-        refactor it (``REFACTOR_ABOVE``), else None.
+        refactor it (``_refactors_bind_factor``); else None goes there, and the factor is released
+        (freed beside the interpreter lock).
         """
         report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
         if len(free):
@@ -289,7 +286,7 @@ class Deformer:
         """
         if self.rigid_smoothness == 0 or n_free >= COARSE_ABOVE:
             return False
-        return n_free >= (REFACTOR_ABOVE if nogil_solve.available() else REFACTOR_ABOVE_HOLDING_LOCK)
+        return nogil_solve.available() and n_free >= REFACTOR_ABOVE
 
     def _finish_rebind(self, ids, n_handles, free, constrained, is_handle, warnings, phi_t):
         """Lay out the moves for the new handles and encode the details in the new basis."""
@@ -437,7 +434,7 @@ class Deformer:
 
     def _factor_rigid(self, matrix, reusable=None, warnings=None):
         """Return the factor of the rigid steps' ``(n_f, n_f)`` system: ``reusable`` (the bind's factor,
-        where it kept it: ``REFACTOR_ABOVE``) refactored if the pattern is the same, else a new one.
+        where it kept it: ``_refactors_bind_factor``) refactored if the pattern is the same, else a new one.
         warnings: where a regularisation is told (the deformer's by default)."""
         if reusable is not None:
             try:
@@ -445,6 +442,7 @@ class Deformer:
                     return reusable
             except ValueError:
                 pass  # factored anew below, with the fallback
+            reusable.release()
         backend = None if nogil_solve.available() else SOLVE_HEAVY_BACKEND  # cvxopt's solves release the lock
         return _factor_with_fallback(matrix, self.warnings if warnings is None else warnings, backend=backend)
 
@@ -772,6 +770,7 @@ def _back_to_own_matrix(factor, matrix, warnings):
         factor.refactor_with_diagonal()
         return factor
     except ValueError:
+        factor.release()
         return _factor_with_fallback(matrix(), warnings, lower=True)
 
 

@@ -103,7 +103,7 @@ def _load_library():
             solve, free = library.cholmod_l_solve, library.cholmod_l_free_dense
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
             factorize, analyze = library.cholmod_l_factorize, library.cholmod_l_analyze
-            free_factor, allocate_factor = library.cholmod_l_free_factor, library.cholmod_l_allocate_factor
+            free_factor = library.cholmod_l_free_factor
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
@@ -112,7 +112,6 @@ def _load_library():
         factorize.restype = ctypes.c_int
         analyze.argtypes, analyze.restype = [ctypes.POINTER(_Sparse), ctypes.c_void_p], ctypes.c_void_p
         free_factor.argtypes, free_factor.restype = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p], ctypes.c_int
-        allocate_factor.argtypes, allocate_factor.restype = [ctypes.c_size_t, ctypes.c_void_p], ctypes.c_void_p
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
@@ -236,8 +235,12 @@ def _analyze_with(library, lower):
 def _release_with(library, factor):
     """Free the CHOLMOD factor a cvxopt factor object holds, leaving it an empty one; return False if
     none could be made to leave in its place (the factor is then kept)."""
+    allocate = getattr(library, "cholmod_l_allocate_factor", None)  # looked up here: only this needs it
+    if allocate is None:
+        return False
+    allocate.argtypes, allocate.restype = [ctypes.c_size_t, ctypes.c_void_p], ctypes.c_void_p
     common = _common(library)
-    empty = library.cholmod_l_allocate_factor(1, common)
+    empty = allocate(1, common)
     if not empty:
         return False
     held = ctypes.c_void_p(_factor_pointer(factor))

@@ -148,7 +148,8 @@ class SparseCholesky:
         return True
 
     def solve(self, right_sides):
-        """Return ``X`` with ``matrix @ X = right_sides``, an ``(n,)`` or ``(n, k)`` float64 array.
+        """Return ``X`` with ``matrix @ X = right_sides``, an ``(n,)`` or ``(n, k)`` float64 array (in
+        either memory order: CHOLMOD's, column by column, where ``nogil_solve`` solves).
 
         right_sides: ``(n,)`` or ``(n, k)``, dense or (for ``(n, k)``) scipy sparse. A cvxopt factor
         solves any right side through ``nogil_solve`` (all columns at once, and other threads run

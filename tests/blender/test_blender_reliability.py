@@ -128,7 +128,7 @@ def test_a_handle_that_holds_no_vertex_is_told_by_its_panel_number_and_why(empty
     again.vertex_group = "fixed"  # the first handle's group: the first handle keeps every vertex
     binding = glue.binding.bind(ob)
     warnings = " ".join(binding.unreported_warnings)
-    assert "Handle 2: no vertex of the group 'tip' has weight 1" in warnings
+    assert "Handle 2: no vertex of the group 'tip' is held to its Empty" in warnings
     assert "Handle 3 moves nothing: every vertex of the group 'fixed'" in warnings
     assert "Handles [" not in warnings
 

@@ -47,12 +47,11 @@ def test_a_large_mesh_refactors_the_binds_factor_and_moves_the_same(monkeypatch,
     np.testing.assert_allclose(deformer.deform(case.pose), reference.deform(case.pose), rtol=0, atol=1e-9)
 
 
-def test_where_solves_hold_the_lock_a_mid_sized_mesh_keeps_cholespys_faster_solves(monkeypatch):
+def test_where_solves_hold_the_lock_the_rigid_steps_keep_cholespys_faster_solves(monkeypatch):
     """Without the lock-free solve (cvxopt's Windows wheel), cvxopt's own solve, a column at a time, would
-    hold Blender longer than cholespy's: the refactor starts at the larger threshold there."""
+    hold Blender longer than cholespy's: the bind's factor is not refactored there."""
     case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=24)
     monkeypatch.setattr(deformer_module, "REFACTOR_ABOVE", 0)
-    monkeypatch.setattr(deformer_module, "REFACTOR_ABOVE_HOLDING_LOCK", 10**9)
     monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
     assert deformer._rigid_system("rest").factor.backend == deformer_module.SOLVE_HEAVY_BACKEND
