@@ -205,13 +205,15 @@ class Deformer:
 
         self.timings["detail size"] = 0.0
         # With Rigid rotations the rigid system is built beside the bind's factorisations (they
-        # release the interpreter lock) and takes the bind's factor once the basis is done with it.
-        handover, rigid_build = _Handover(), None
-        if self.rotations == "rigid" and len(free):
-            refactors = self._refactors_bind_factor(len(free))
+        # release the interpreter lock); where it refactors the bind's factor, it takes it over once
+        # the basis is done with it.
+        rigid = self.rotations == "rigid" and len(free)
+        handover = _Handover() if rigid and self._refactors_bind_factor(len(free)) else None
+        rigid_build = None
+        if rigid:
 
             def rigid_factor(matrix):
-                return self._factor_rigid(matrix, handover.take() if refactors else None, warnings)
+                return self._factor_rigid(matrix, None if handover is None else handover.take(), warnings)
 
             rigid_build = Beside(
                 partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
@@ -220,7 +222,8 @@ class Deformer:
             phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover)
             self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t)
         except BaseException:
-            handover.close()  # the build waiting for the bind's factor ends (it is not needed), and is waited for
+            if handover is not None:
+                handover.close()  # the build waiting for the bind's factor ends (it is not needed), and is waited for
             if rigid_build is not None:
                 rigid_build.wait()
             raise
@@ -237,9 +240,9 @@ class Deformer:
         """Factor ``A_ff`` (with the detail size's pull first) and solve the basis; return ``phi_t``,
         ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
 
-        The factor goes to ``handover`` when the basis is done with it, where the rigid steps can
-        refactor it (``_refactors_bind_factor``); else None goes there, and the factor is released
-        (freed beside the interpreter lock).
+        The factor goes to ``handover`` (a ``_Handover``, or None where the rigid steps do not refactor
+        it: ``_refactors_bind_factor``) when the basis is done with it, if it is cvxopt's; else it is
+        released (freed beside the interpreter lock) and the handover gets None.
         """
         report = (lambda done: progress(0.1 + 0.8 * done)) if progress else None
         if len(free):
@@ -261,12 +264,11 @@ class Deformer:
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
             # The rigid system refactors A_ff's factor in place where it has its pattern, so that no
-            # second factor of that fill is ever alive beside it (``_refactors_bind_factor``).
-            refactors = (
-                self.rotations == "rigid" and self._refactors_bind_factor(len(free)) and factor.backend == "cvxopt"
-            )
-            handover.give(factor if refactors else None)
-            if not refactors:
+            # second factor of that fill is ever alive beside it.
+            handed = handover is not None and factor.backend == "cvxopt"
+            if handover is not None:
+                handover.give(factor if handed else None)
+            if not handed:
                 factor.release()  # beside the lock, where a bind may run beside Blender's main thread
             del factor
             if pull is not None:
