@@ -76,6 +76,7 @@ def main(argv=None):
             detail_size = default_detail_size(vertices, triangles) if detail == "auto" else 0.0
             deformer = Deformer(vertices, triangles, ids, detail_size=detail_size, rotations=rotations)
             bind = time.perf_counter() - started
+            deformer.wait_for_stages()  # a Rigid bind computes B beside after it returns (its detail s)
             move, product = move_and_product_ms(deformer, lift_transforms(n_handles), args.repeats)
             peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             timings = deformer.timings

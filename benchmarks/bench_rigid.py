@@ -4,7 +4,9 @@ Run: ``.venv/bin/python -m benchmarks.bench_rigid [--out out/bench] [--sizes 160
 
 For each bumpy grid (2 handles: a held strip and a strip lifted and tilted, as in the speed rows of
 ``bench_quality``), in one bpy process with the defaults (Auto detail size, Rigid), through the
-operators: the Bind; ``detail_deform_update`` at the full pose (median of 5); then Follow Empties
+operators: the Bind; ``detail_deform_update`` at the full pose once, while the stages the bind leaves
+for later are computed beside (``Deformer.wait_for_stages``), the time until they are in, and five
+Updates after it (their median); then Follow Empties
 switched on and the Empty keyframed from rest to the pose over 24 frames, played by a
 ``scene.frame_set`` loop (each frame is the converged result, written on the spot, as a script's
 frame, a render's or a bake's gets it): the median frame time and the frames a second it gives.
@@ -50,9 +52,14 @@ def budget(case, frames):
         item.vertex_group, item.empty = f"handle {h}", empties[h]
     started = time.perf_counter()
     measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
-    bind_s = time.perf_counter() - started
+    bound = time.perf_counter()
+    bind_s = bound - started
     measure.pose_empties(empties, binds, case.pose)
     bpy.context.view_layer.update()
+    measure.run_operator(bpy.ops.object.detail_deform_update, ob)  # while the bind's stages are computed beside
+    first_update_s = time.perf_counter() - bound
+    blender_session.glue("binding").ensure_binding(ob).deformer.wait_for_stages()
+    stages_s = time.perf_counter() - bound
     updates = []
     for _ in range(5):
         started = time.perf_counter()
@@ -86,6 +93,8 @@ def budget(case, frames):
         "case": case.mesh,
         "vertices": case.n_vertices,
         "bind_s": bind_s,
+        "first_update_ms": 1e3 * first_update_s,
+        "stages_s": stages_s,
         "update_ms": 1e3 * float(np.median(updates)),
         "frame_ms": 1e3 * frame_s,
         "fps": 1.0 / frame_s,
@@ -146,13 +155,18 @@ def markdown(rows, frames):
         f"Bumpy grids, 2 handles, the defaults (Auto, Rigid), through the operators; playback: {frames} "
         "keyframed frames with Follow Empties, a `frame_set` loop.",
         "",
-        "| case | vertices | bind s | Update ms (median of 5) | playback: ms a frame (median) | frames a second "
-        "| last frame = Update's |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | --- |",
+        "The bind returns once the Rigid result can be computed; B, its details and the Linear result are "
+        "computed beside after it (`Deformer.wait_for_stages`): the first Update runs beside that work, the "
+        "next five after it.",
+        "",
+        "| case | vertices | bind s | stages in, s after the bind | first Update ms | Update ms (median of 5) "
+        "| playback: ms a frame (median) | frames a second | last frame = Update's |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for row in rows:
         lines.append(
-            f"| {row['case']} | {row['vertices']} | {row['bind_s']:.1f} | {row['update_ms']:.0f} "
+            f"| {row['case']} | {row['vertices']} | {row['bind_s']:.1f} | {row['stages_s']:.1f} "
+            f"| {row['first_update_ms']:.0f} | {row['update_ms']:.0f} "
             f"| {row['frame_ms']:.0f} | {row['fps']:.1f} | {'yes' if row['played_is_update'] else 'no'} |"
         )
     lines += [

@@ -202,12 +202,13 @@ def _hemisphere_signs(quaternions, references):
 def _affine_subspace(weights, rest, centroids, spacing):
     """Return U, ``(n, 4k)`` CSR: ``p = U q`` blends one affine map per cluster (rows ``4c..4c+3`` of
     q) with the ``(n, k)`` weights, each map acting on ``[(x - x_c) / spacing; 1]``."""
-    local = weights.tocoo()
-    offsets = (rest[local.row] - centroids[local.col]) / spacing  # (e, 3)
-    columns = 4 * local.col[:, None] + np.arange(4)[None, :]
-    values = local.data[:, None] * np.hstack([offsets, np.ones((len(offsets), 1))])
-    rows = np.repeat(local.row, 4)
-    return sp.csr_matrix((values.ravel(), (rows, columns.ravel())), shape=(len(rest), 4 * len(centroids)))
+    rows = np.repeat(np.arange(len(rest)), np.diff(weights.indptr))  # the vertex of each weight
+    offsets = (rest[rows] - centroids[weights.indices]) / spacing  # (e, 3)
+    values = weights.data[:, None] * np.hstack([offsets, np.ones((len(offsets), 1))])
+    # Each weight becomes four neighbouring columns, so U keeps the weights' rows and their order.
+    columns = 4 * weights.indices[:, None] + np.arange(4)[None, :]
+    shape = (len(rest), 4 * len(centroids))
+    return sp.csr_matrix((values.ravel(), columns.ravel(), 4 * weights.indptr), shape=shape)
 
 
 def _cluster_labels(rest, rows, cols, clusters):
@@ -289,7 +290,17 @@ def _handle_weights(rest_free, rest_fixed, fixed_handle, spacing):
     ``(e,)`` and its weight ``(e,)``: a Gaussian of the distance, ``HANDLE_WEIGHT`` at the border."""
     if len(rest_fixed) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    distance, nearest = cKDTree(rest_fixed).query(rest_free, distance_upper_bound=1.5 * spacing)
-    rows = np.flatnonzero(np.isfinite(distance))
-    weights = HANDLE_WEIGHT * np.exp(-(distance[rows] ** 2) / (2.0 * (0.4 * spacing) ** 2))
-    return rows, np.asarray(fixed_handle)[nearest[rows]], weights
+    fixed_handle = np.asarray(fixed_handle)
+    reach = 1.5 * spacing
+    # Only a vertex within reach of a handle's bounding box can be within reach of its vertices: the
+    # tree is asked about those alone (a small part of a large mesh).
+    near_box = np.zeros(len(rest_free), dtype=bool)
+    for handle in np.unique(fixed_handle):
+        own = rest_fixed[fixed_handle == handle]
+        near_box |= ((rest_free >= own.min(axis=0) - reach) & (rest_free <= own.max(axis=0) + reach)).all(axis=1)
+    candidates = np.flatnonzero(near_box)
+    distance, nearest = cKDTree(rest_fixed).query(rest_free[candidates], distance_upper_bound=reach)
+    found = np.isfinite(distance)
+    rows, distance, nearest = candidates[found], distance[found], nearest[found]
+    weights = HANDLE_WEIGHT * np.exp(-(distance**2) / (2.0 * (0.4 * spacing) ** 2))
+    return rows, fixed_handle[nearest], weights

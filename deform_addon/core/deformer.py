@@ -17,6 +17,10 @@ Two options go past the course, both off by default (then the method is the cour
   surface like a rod instead of shearing or pinching it, and a grabbed handle stretches its
   surroundings instead of folding them.
   The smooth deformed stage B' is the same refinement of B.
+  The Rigid result needs neither B nor its details, so a Rigid bind returns once the rigid system is
+  built, having factored ``A_ff`` once (for the basis), and computes B, the details and the basis with
+  B's offset beside after it (``Deformer.wait_for_stages``): the Linear result and the stages B and B'
+  wait for them; a Linear bind computes them before it returns.
 """
 
 import threading
@@ -97,6 +101,9 @@ class Deformer:
     parts of B). A move reuses the deformer's work arrays: calls from several threads take turns
     (and a ``RigidSteps`` takes turns with the rigid moves only).
 
+    With Rigid rotations the constructor returns before B and the details are in (see the module and
+    ``wait_for_stages``); ``timings`` then gains their ``"detail size"`` and ``"stages"`` seconds later.
+
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
     Handle vertices always land exactly on their targets ``T_h [X; 1]``.
@@ -133,6 +140,7 @@ class Deformer:
         self._rest_t = np.ascontiguousarray(self._rest.T)
         self.timings = {}
         self._mesh_warnings = []
+        self._stages_job = None  # a Rigid bind's ``_build_stages``, computing beside
         self._prepare_mesh()
         self.timings["matrices"] = time.perf_counter() - started
         if progress:
@@ -173,6 +181,7 @@ class Deformer:
         The mesh matrices are kept; this is what to call when handle membership changes. A move
         in another thread waits for it.
         """
+        self._wait_for_stages(raising=False)  # a job of the last bind would write its stages over this one's
         with self._lock, self._rigid_lock:
             self._rebind(handle_ids, progress, n_handles)
 
@@ -219,8 +228,8 @@ class Deformer:
                 partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
             )
         try:
-            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover)
-            self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t)
+            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull=not rigid)
+            self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=not rigid)
         except BaseException:
             if handover is not None:
                 handover.close()  # the build waiting for the bind's factor ends (it is not needed), and is waited for
@@ -232,13 +241,15 @@ class Deformer:
         self.empty_handles = empty
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
+            # What the Rigid result does not need is computed beside from here on (see ``_build_stages``).
+            self._stages_job = Beside(partial(self._build_stages, free, constrained, phi_t, warnings))
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
 
-    def _bind_factor(self, free, constrained, ids, n_handles, warnings, progress, handover):
-        """Factor ``A_ff`` (with the detail size's pull first) and solve the basis; return ``phi_t``,
-        ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
+    def _bind_factor(self, free, constrained, ids, n_handles, warnings, progress, handover, pull=True):
+        """Factor ``A_ff`` (with the detail size's pull first, unless ``pull`` is False) and solve the
+        basis; return ``phi_t``, ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
 
         The factor goes to ``handover`` (a ``_Handover``, or None where the rigid steps do not refactor
         it: ``_refactors_bind_factor``) when the basis is done with it, if it is cvxopt's; else it is
@@ -249,7 +260,7 @@ class Deformer:
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
             coupling = restrict(self._energy, free_c, constrained_c)
-            pull = detail_pull(self._operators.mass[free_c], self.detail_size) if self.detail_size > 0 else None
+            pull = self._pull(free) if pull else None
             # With a detail size, A_ff + diag(pull) is factored first and A_ff after it, so that the
             # second factorisation's work space is not needed beside the basis (the bind's peak memory).
             factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
@@ -272,12 +283,69 @@ class Deformer:
                 factor.release()  # beside the lock, where a bind may run beside Blender's main thread
             del factor
             if pull is not None:
-                identity = stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T
-                carry_offset(phi_t, smooth_free_t - identity @ phi_t)
+                carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
         else:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
         return phi_t
+
+    def _pull(self, free):
+        """Return the detail size's pull of the ``(n_f,)`` free vertices, ``(n_f,)``, or None without one."""
+        if self.detail_size == 0:
+            return None
+        return detail_pull(self._operators.mass[self._compact[free]], self.detail_size)
+
+    def _build_stages(self, free, constrained, phi_t, warnings):
+        """Compute what a Rigid bind leaves for later: B with the detail size's pull, the basis carrying
+        its offset, and the details; then take them in.
+
+        The Rigid result needs none of them (its steps keep S itself rigid, and start from the basis's
+        weights, which the offset leaves as they are): they serve the Linear rotations, the stages B and
+        B', and a drag's first preview. So a Rigid bind factors ``A_ff`` once, for the basis, instead of
+        twice, and this job factors ``A_ff + diag(pull)`` beside after the bind has returned. free,
+        constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis
+        (not changed: a copy carries the offset); warnings: the bind's list.
+        """
+        started = time.perf_counter()
+        pull = self._pull(free)
+        if pull is not None:
+            free_c, constrained_c = self._compact[free], self._compact[constrained]
+            coupling = restrict(self._energy, free_c, constrained_c)
+            factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
+            try:
+                smooth_free_t = smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
+            finally:
+                factor.release()
+            phi_t = phi_t.copy()
+            carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
+        self.timings["detail size"] = time.perf_counter() - started
+        smooth_t, details = self._smooth_rest_and_details(phi_t)
+        # Taken in without a lock: what reads these waits for this job to end first, and the rigid
+        # steps read only the basis's weights (rows 4h + 3), which the offset does not change, or B'
+        # as a drag's warm start (the first step of a move does not read its start positions).
+        self._take_stages(smooth_t, details)
+        self._phi_t = phi_t
+        self.timings["stages"] = time.perf_counter() - started
+
+    def _wait_for_stages(self, raising=True):
+        """Wait for the job of ``_build_stages``, if one runs; raise what it raised (unless not raising)."""
+        job = self._stages_job
+        if job is None:
+            return
+        if raising:
+            job.result()
+        else:
+            job.wait()
+
+    def stages_ready(self):
+        """Return True once B, the details and the basis with B's offset are in (see ``wait_for_stages``)."""
+        return self._stages_job is None or self._stages_job.done()
+
+    def wait_for_stages(self):
+        """Wait until B, the details and the basis with B's offset are in (a Rigid bind computes them
+        beside after it returns, see ``_build_stages``; the Linear result and the stages B and B' wait
+        for them by themselves). Raises ``ValueError`` if they could not be computed."""
+        self._wait_for_stages()
 
     def _refactors_bind_factor(self, n_free):
         """Return True if the rigid steps of ``n_free`` free vertices refactor the bind's factor.
@@ -290,8 +358,8 @@ class Deformer:
             return False
         return nogil_solve.available() and n_free >= REFACTOR_ABOVE
 
-    def _finish_rebind(self, ids, n_handles, free, constrained, is_handle, warnings, phi_t):
-        """Lay out the moves for the new handles and encode the details in the new basis."""
+    def _finish_rebind(self, ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=True):
+        """Lay out the moves for the new handles and (if ``stages``) encode the details in the new basis."""
         order = np.argsort(ids[is_handle], kind="stable")
         handle_vertices = np.flatnonzero(is_handle)[order]
         self._handle_vertices = handle_vertices
@@ -303,7 +371,10 @@ class Deformer:
         self.handle_ids = ids
         self.n_handles = n_handles
         self.warnings = warnings
-        self._encode_details(phi_t)
+        self._phi_t = phi_t
+        self._stages_job = None
+        if stages:
+            self._take_stages(*self._smooth_rest_and_details(phi_t))
 
     def _lay_out_moves(self, free, handle_vertices, constrained):
         """Order the columns of a move's work arrays: the free vertices, the handles', then the rest.
@@ -325,16 +396,15 @@ class Deformer:
         self._smooth_work = np.ascontiguousarray(self._rest_t[:, order])  # B' by column, (3, n)
         self._result_work = self._smooth_work.copy()  # S' by column (rigid); the others stay at rest
 
-    def _encode_details(self, phi_t):
-        """Compute B and store the details ``S - B`` of the free vertices in frames of B.
+    def _smooth_rest_and_details(self, phi_t):
+        """Return B by axis, ``(3, n)``, and the ``Details`` of the free vertices in its frames.
 
-        phi_t: the basis transposed, ``(4H, n_f)`` float64.
+        phi_t: the basis transposed, ``(4H, n_f)`` float64 (B is its product with the identity at the
+        free vertices, S elsewhere). Reads no work array of a move, so a job beside moves can call it.
         """
-        self._phi_t = phi_t
-        identity = np.broadcast_to(np.eye(4), (self.n_handles, 4, 4))
-        self._smooth_into(identity, self._smooth_work)
-        smooth_t = self._smooth_work[:, self._column_of]
-        self._details = Details(
+        smooth_t = self._rest_t.copy()
+        smooth_t[:, self._free] = _identity_product(phi_t)
+        details = Details(
             self.triangles,
             self._free,
             smooth_t,
@@ -344,8 +414,19 @@ class Deformer:
             self._lost_tangent_sq,
             self._column_of,
         )
-        self.smooth_rest = _frozen_rows(smooth_t)
+        return smooth_t, details
+
+    def _take_stages(self, smooth_t, details):
+        """Keep B, ``(3, n)``, and its details (``_smooth_rest_and_details``)."""
+        self._details = details
+        self._smooth_rest = _frozen_rows(smooth_t)
         self._smooth_rest_t = smooth_t
+
+    @property
+    def smooth_rest(self):
+        """B, the smooth rest surface, ``(n, 3)`` (read-only; after a Rigid bind, once ``wait_for_stages``)."""
+        self._wait_for_stages()
+        return self._smooth_rest
 
     # ---------------------------------------------------------------- deforming
     def _smooth_into(self, transforms, smooth_work):
@@ -495,6 +576,7 @@ class Deformer:
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
+        self._wait_for_stages()  # the basis with B's offset (Linear), B (Rigid)
         with self._lock:
             self._smooth_into(T, self._smooth_work)
             if rotations == "rigid" and len(self._free):
@@ -518,6 +600,8 @@ class Deformer:
         check_out(out, len(self._rest))
         if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
             return _copy_into(self._rest, out)
+        if rotations == "linear" or self.rigid_iterations == 0:
+            self._wait_for_stages()  # the details, and the basis with B's offset (0 steps: B' as it is)
         with self._lock:
             smooth_work, result_work = self._smooth_work, self._result_work
             if rotations == "rigid" and len(self._free):
@@ -574,6 +658,7 @@ class Deformer:
     @property
     def basis(self):
         """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
+        self._wait_for_stages()
         return self._phi_t.T
 
 
@@ -595,6 +680,8 @@ class RigidSteps:
         self._blended = None  # the blended rotations retargets turn from: (free, fixed), or the clusters'
         self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
         self.steps_since_retarget = 0
+        if deformer.rigid_iterations == 0:
+            deformer._wait_for_stages()  # 0 steps: the result is B' with B's offset
         with deformer._rigid_lock:
             self._work = deformer._rest_t[:, deformer._order]  # by column; the vertices kept at rest stay
             coarse = len(deformer._free) and deformer._rigid_system("rest").coarse is not None
@@ -774,6 +861,12 @@ def _back_to_own_matrix(factor, matrix, warnings):
     except ValueError:
         factor.release()
         return _factor_with_fallback(matrix(), warnings, lower=True)
+
+
+def _identity_product(phi_t):
+    """Return B' at the free vertices for every handle at rest, ``(3, n_f)``, of the ``(4H, n_f)`` basis."""
+    n_handles = phi_t.shape[0] // 4
+    return stacked_transforms(np.broadcast_to(np.eye(4), (n_handles, 4, 4))).T @ phi_t
 
 
 def _frozen_rows(positions_t):

@@ -62,6 +62,7 @@ def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch,
 def test_a_drags_first_pose_gets_the_linear_result_before_the_rigid_steps():
     """The worker computes the Linear preview too, so the caller's thread only writes results."""
     case, deformer = camel()
+    deformer.wait_for_stages()  # right after a Rigid bind the worker does not wait for the Linear stages
     worker = RigidWorker(deformer)
     transforms = case.transforms(0.5)
     with deformer._rigid_lock:  # the rigid steps wait: what the worker finishes first is the preview
