@@ -40,3 +40,19 @@ def test_another_thread_runs_while_a_large_meshs_operators_are_built(monkeypatch
     one_call = time.perf_counter() - started
     monkeypatch.setattr(bilaplacian, "TRIANGLES_PER_CALL", 20_000)
     assert longest_wait_beside(lambda: bilaplacian.mesh_operators(vertices, triangles)) < 0.5 * one_call
+
+
+def test_a_restricted_block_is_scipys_indexing_in_any_order_and_format():
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(1)
+    for trial in range(100):
+        n, m = rng.integers(1, 30, size=2)
+        matrix = sp.random(
+            n, m, density=rng.uniform(0, 0.6), random_state=trial, format=("csr", "csc", "coo")[trial % 3]
+        )
+        rows = rng.permutation(n)[: rng.integers(0, n + 1)]
+        cols = rng.permutation(m)[: rng.integers(0, m + 1)]
+        block = bilaplacian.restrict(matrix, rows, cols)
+        assert block.format == "csc" and block.has_sorted_indices
+        np.testing.assert_array_equal(block.toarray(), matrix.tocsr()[rows][:, cols].toarray())
