@@ -104,7 +104,7 @@ class _BindRequest:
         self.detail_size = self._detail_size
         if self.detail_size is None:  # Auto: rounded as the property stores it, so the setting compares equal
             self.detail_size = float(np.float32(default_detail_size(layout.vertices, layout.triangles)))
-        return Deformer(
+        deformer = Deformer(
             layout.vertices,
             layout.triangles,
             layout.ids,
@@ -113,6 +113,10 @@ class _BindRequest:
             progress=progress,
             n_handles=self.n_handles,
         )
+        # A Rigid bind leaves B and the Linear result's details for later: computed beside from now on,
+        # they are ready for the stages, the Rotations switch and a drag's first preview.
+        deformer.prepare_stages()
+        return deformer
 
     def faces_still_fit(self, ob):
         """Return True if ob's faces are still the ones this request was read from."""

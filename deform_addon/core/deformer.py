@@ -18,9 +18,10 @@ Two options go past the course, both off by default (then the method is the cour
   surroundings instead of folding them.
   The smooth deformed stage B' is the same refinement of B.
   The Rigid result needs neither B nor its details, so a Rigid bind returns once the rigid system is
-  built, having factored ``A_ff`` once (for the basis), and computes B, the details and the basis with
-  B's offset beside after it (``Deformer.wait_for_stages``): the Linear result and the stages B and B'
-  wait for them; a Linear bind computes them before it returns.
+  built, having factored ``A_ff`` once (for the basis), and leaves B, the details and the basis with
+  B's offset for later: computed beside (``Deformer.prepare_stages``, which the add-on calls after
+  every bind) or when first needed (the Linear result and the stages B and B' wait for them); a
+  Linear bind computes them before it returns.
 """
 
 import threading
@@ -101,8 +102,9 @@ class Deformer:
     parts of B). A move reuses the deformer's work arrays: calls from several threads take turns
     (and a ``RigidSteps`` takes turns with the rigid moves only).
 
-    With Rigid rotations the constructor returns before B and the details are in (see the module and
-    ``wait_for_stages``); ``timings`` then gains their ``"detail size"`` and ``"stages"`` seconds later.
+    With Rigid rotations the constructor returns before B and the details are in (see the module,
+    ``prepare_stages`` and ``wait_for_stages``); ``timings`` gains their ``"detail size"`` and
+    ``"stages"`` seconds once they are.
 
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
@@ -140,7 +142,9 @@ class Deformer:
         self._rest_t = np.ascontiguousarray(self._rest.T)
         self.timings = {}
         self._mesh_warnings = []
-        self._stages_job = None  # a Rigid bind's ``_build_stages``, computing beside
+        self._stages_lock = threading.Lock()
+        self._stages_left = None  # the arguments of ``_build_stages`` a Rigid bind left for later
+        self._stages_job = None  # the ``Beside`` computing them (``prepare_stages``)
         self._prepare_mesh()
         self.timings["matrices"] = time.perf_counter() - started
         if progress:
@@ -181,7 +185,7 @@ class Deformer:
         The mesh matrices are kept; this is what to call when handle membership changes. A move
         in another thread waits for it.
         """
-        self._wait_for_stages(raising=False)  # a job of the last bind would write its stages over this one's
+        self._drop_stages()  # a job of the last bind would write its stages over this one's
         with self._lock, self._rigid_lock:
             self._rebind(handle_ids, progress, n_handles)
 
@@ -241,8 +245,8 @@ class Deformer:
         self.empty_handles = empty
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
-            # What the Rigid result does not need is computed beside from here on (see ``_build_stages``).
-            self._stages_job = Beside(partial(self._build_stages, free, constrained, phi_t, warnings))
+            # What the Rigid result does not need is left for later (see ``_build_stages``).
+            self._stages_left = (free, constrained, phi_t, warnings)
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
@@ -302,7 +306,8 @@ class Deformer:
         The Rigid result needs none of them (its steps keep S itself rigid, and start from the basis's
         weights, which the offset leaves as they are): they serve the Linear rotations, the stages B and
         B', and a drag's first preview. So a Rigid bind factors ``A_ff`` once, for the basis, instead of
-        twice, and this job factors ``A_ff + diag(pull)`` beside after the bind has returned. free,
+        twice, and this factors ``A_ff + diag(pull)`` after the bind has returned (``prepare_stages``:
+        beside, or ``wait_for_stages``: when first needed). free,
         constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis
         (not changed: a copy carries the offset); warnings: the bind's list.
         """
@@ -327,24 +332,46 @@ class Deformer:
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
 
-    def _wait_for_stages(self, raising=True):
-        """Wait for the job of ``_build_stages``, if one runs; raise what it raised (unless not raising)."""
+    def prepare_stages(self):
+        """Start computing B, the details and the basis with B's offset beside, where a Rigid bind left
+        them for later and nothing computes them yet; return at once (see ``_build_stages``).
+
+        Without it they are computed when first needed (``wait_for_stages``): a script that only asks
+        for the Rigid result never computes them. The job's thread is not a daemon: a process ending
+        while it runs waits for it, so that no factorisation runs on while Python and Blender shut down.
+        """
+        with self._stages_lock:
+            if self._stages_left is not None:
+                self._stages_job = Beside(partial(self._build_stages, *self._stages_left), daemon=False)
+                self._stages_left = None
+
+    def _wait_for_stages(self):
+        """Compute the stages a Rigid bind left for later, or wait for the job computing them; raise
+        ``ValueError`` if they could not be computed."""
+        self.prepare_stages()
         job = self._stages_job
-        if job is None:
-            return
-        if raising:
+        if job is not None:
             job.result()
-        else:
+
+    def _drop_stages(self):
+        """Forget the stages a bind left for later; wait for a job computing them (a new bind follows)."""
+        with self._stages_lock:
+            self._stages_left = None
+            job, self._stages_job = self._stages_job, None
+        if job is not None:
             job.wait()
 
     def stages_ready(self):
-        """Return True once B, the details and the basis with B's offset are in (see ``wait_for_stages``)."""
-        return self._stages_job is None or self._stages_job.done()
+        """Return True if B, the details and the basis with B's offset are in, False while a Rigid bind
+        has left them for later or a job computes them (``prepare_stages``)."""
+        job = self._stages_job
+        return self._stages_left is None and (job is None or job.done())
 
     def wait_for_stages(self):
-        """Wait until B, the details and the basis with B's offset are in (a Rigid bind computes them
-        beside after it returns, see ``_build_stages``; the Linear result and the stages B and B' wait
-        for them by themselves). Raises ``ValueError`` if they could not be computed."""
+        """Return once B, the details and the basis with B's offset are in: computed here, where a Rigid
+        bind left them for later (see ``_build_stages``), or by the job ``prepare_stages`` started. The
+        Linear result and the stages B and B' call it themselves. Raises ``ValueError`` if they could
+        not be computed."""
         self._wait_for_stages()
 
     def _refactors_bind_factor(self, n_free):
@@ -372,7 +399,6 @@ class Deformer:
         self.n_handles = n_handles
         self.warnings = warnings
         self._phi_t = phi_t
-        self._stages_job = None
         if stages:
             self._take_stages(*self._smooth_rest_and_details(phi_t))
 

@@ -71,13 +71,14 @@ class Beside:
 
     The call must release the interpreter lock for most of its time to run beside the caller (a
     factorisation through ``nogil_solve`` does); one that holds it just runs before the caller goes on.
+    daemon: False for a call that may outlive its caller's wait, so that the process waits for it.
     """
 
-    def __init__(self, call):
+    def __init__(self, call, daemon=True):
         self._outcome = None
         one_core = getattr(_this_thread, "one_core", False)  # the caller's ``on_one_core`` holds there too
         self._thread = threading.Thread(
-            target=self._run, args=(call, one_core), name="detail_deform_beside", daemon=True
+            target=self._run, args=(call, one_core), name="detail_deform_beside", daemon=daemon
         )
         self._thread.start()
 

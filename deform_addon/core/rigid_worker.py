@@ -14,8 +14,8 @@ every tick and takes whatever the worker has finished, without waiting for it:
 - the first pose of a drag can ask for the Linear result first (``linear_first``), which the worker
   finishes before its rigid steps: the mesh follows the hand at once, and the caller's thread never
   computes a move itself (a Linear move of a 1M-vertex mesh takes about a tenth of a second). Right
-  after a Rigid bind, while the Linear result's stages are still computed beside
-  (``Deformer.wait_for_stages``), the rigid steps answer first instead of waiting for them.
+  after a Rigid bind, while the Linear result's stages are still to be computed
+  (``Deformer.prepare_stages``), the rigid steps answer first instead of waiting for them.
 
 The work runs on a thread of its own, started when a pose is posted and ended when nothing is left
 to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
@@ -106,8 +106,10 @@ class RigidWorker:
                 (transforms, final, linear_first), self._request = self._request, None
             try:
                 with on_one_core():  # the other core stays Blender's
-                    if linear_first and self._deformer.stages_ready():  # else it would wait for them
+                    if linear_first and self._deformer.stages_ready():
                         self._publish(self._linear(transforms))
+                    elif linear_first:  # its stages are not in yet: the rigid steps answer first
+                        self._deformer.prepare_stages()
                     result = self._full(transforms) if final else self._step(transforms)
             except Exception as error:  # a live path must never lose its worker to one bad pose
                 self.error = error

@@ -231,14 +231,16 @@ def test_progress_reaches_one(bar):
 
 @pytest.mark.parametrize("detail_size", [0.0, 0.05])
 def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail_size):
-    """A Rigid bind leaves B, its details and the basis's offset to a job beside: once in, they are
-    the Linear bind's, bit for bit, and the Rigid result does not change when they come in."""
+    """A Rigid bind leaves B, its details and the basis's offset for later: once in, they are the
+    Linear bind's, bit for bit, and the Rigid result does not change when they come in."""
     vertices, triangles, ids, transforms = survey("bar")
     linear = Deformer(vertices, triangles, ids, detail_size=detail_size)
     deformer = Deformer(vertices, triangles, ids, detail_size=detail_size, rotations="rigid")
     rigid_before = deformer.deform(transforms)
+    assert not deformer.stages_ready() and "stages" not in deformer.timings  # the Rigid result did not need them
+    deformer.prepare_stages()
     deformer.wait_for_stages()
-    assert deformer.timings["stages"] > 0
+    assert deformer.stages_ready() and deformer.timings["stages"] > 0
     np.testing.assert_array_equal(deformer.deform(transforms), rigid_before)
     np.testing.assert_array_equal(deformer.smooth_rest, linear.smooth_rest)
     np.testing.assert_array_equal(deformer.basis, linear.basis)
@@ -250,13 +252,16 @@ def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail
     np.testing.assert_array_equal(deformer.deform(transforms, rotations="linear"), linear.deform(transforms))
 
 
-def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages():
-    """Asked for at once, from several threads, the stages a Rigid bind computes beside are all there."""
+@pytest.mark.parametrize("beside", [False, True])
+def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages(beside):
+    """Asked for at once from several threads, computed there or beside, the stages are all there."""
     from concurrent.futures import ThreadPoolExecutor
 
     vertices, triangles, ids, transforms = survey("bar")
     expected = Deformer(vertices, triangles, ids, detail_size=0.05).deform(transforms)
     deformer = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
+    if beside:
+        deformer.prepare_stages()
     with ThreadPoolExecutor(3) as pool:
         results = list(pool.map(lambda _: deformer.deform(transforms, rotations="linear"), range(3)))
     for result in results:
@@ -269,6 +274,7 @@ def test_a_rebind_right_after_a_rigid_bind_keeps_only_its_own_stages():
     second = first.copy()
     second[vertices[:, 1] < np.percentile(vertices[:, 1], 10)] = 1
     deformer = Deformer(vertices, triangles, first, detail_size=0.05, rotations="rigid")
+    deformer.prepare_stages()
     deformer.rebind(second)  # while the first bind's stages may still be computed
     fresh = Deformer(vertices, triangles, second, detail_size=0.05)
     np.testing.assert_array_equal(deformer.smooth_rest, fresh.smooth_rest)
