@@ -7,9 +7,11 @@ sentence for the artist, and write nothing to the object before the step that ca
 Writing a stage is ``update``, ending a binding ``reset``; see the package's modules for the rest.
 """
 
+import contextlib
 import threading
 import time
 import uuid
+import weakref
 
 import bpy
 import numpy as np
@@ -164,12 +166,14 @@ class Preparation:
     """A binding being rebuilt from the file's data beside Blender's main thread (``prepare``).
 
     request: the ``_BindRequest`` read on the main thread. Its deformer is built on a thread of its
-    own, one preparation at a time (each one's peak memory is a bind's), on one core (the other stays
+    own, one preparation at a time (each one's peak memory is a bind's; the stages a Rigid bind
+    computes after it, ``Deformer.prepare_stages``, end before the next one starts), on one core (the other stays
     Blender's: most of a bind's time is single-threaded numerics anyway), and taken over by
     ``ensure_binding``; ``cancel`` ends it early.
     """
 
     _one_at_a_time = threading.Lock()
+    _last_built = None  # a weak reference to the last preparation's deformer, whose stages may still be computed
 
     def __init__(self, request):
         self.request = request
@@ -182,8 +186,15 @@ class Preparation:
             if self._cancelled:
                 raise Cancelled
             self.started = True
+            # The last one's stages, computed beside after its bind (a Rigid bind's), end first.
+            previous = Preparation._last_built() if Preparation._last_built is not None else None
+            if previous is not None:
+                with contextlib.suppress(ValueError):  # that binding tells its own failure
+                    previous.wait_for_stages()
             with parallel.on_one_core():
-                return self.request.build(progress=self._go_on)
+                deformer = self.request.build(progress=self._go_on)
+            Preparation._last_built = weakref.ref(deformer)
+            return deformer
 
     def _go_on(self, _fraction):
         if self._cancelled:

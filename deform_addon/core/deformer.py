@@ -26,6 +26,7 @@ Two options go past the course, both off by default (then the method is the cour
 
 import threading
 import time
+from contextlib import contextmanager
 from functools import partial
 
 import numpy as np
@@ -85,6 +86,10 @@ FINE_STEPS = 1
 
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
+
+STAGES_OUT_OF_MEMORY = (
+    "The smooth rest surface B could not be computed: the computer ran out of memory for its factorisation."
+)
 
 
 class Deformer:
@@ -185,8 +190,8 @@ class Deformer:
         The mesh matrices are kept; this is what to call when handle membership changes. A move
         in another thread waits for it.
         """
-        self._drop_stages()  # a job of the last bind would write its stages over this one's
         with self._lock, self._rigid_lock:
+            self._finish_stages_job()  # it would write the last bind's stages over this one's
             self._rebind(handle_ids, progress, n_handles)
 
     def _system(self, free_c):
@@ -246,7 +251,8 @@ class Deformer:
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
             # What the Rigid result does not need is left for later (see ``_build_stages``).
-            self._stages_left = (free, constrained, phi_t, warnings)
+            with self._stages_lock:
+                self._stages_left = (free, constrained, phi_t, self._pull(free), warnings)
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
@@ -279,7 +285,8 @@ class Deformer:
             phi_t = handle_basis(factor, coupling, self._rest[constrained], ids[constrained], n_handles, report)
             self.timings["basis"] = time.perf_counter() - basis_started
             # The rigid system refactors A_ff's factor in place where it has its pattern, so that no
-            # second factor of that fill is ever alive beside it.
+            # second factor of that fill is alive beside it during the bind (a Rigid bind's stages
+            # factor A_ff + diag(pull) after it, beside the rigid system's factor).
             handed = handover is not None and factor.backend == "cvxopt"
             if handover is not None:
                 handover.give(factor if handed else None)
@@ -299,7 +306,7 @@ class Deformer:
             return None
         return detail_pull(self._operators.mass[self._compact[free]], self.detail_size)
 
-    def _build_stages(self, free, constrained, phi_t, warnings):
+    def _build_stages(self, free, constrained, phi_t, pull, warnings):
         """Compute what a Rigid bind leaves for later: B with the detail size's pull, the basis carrying
         its offset, and the details; then take them in.
 
@@ -309,10 +316,10 @@ class Deformer:
         twice, and this factors ``A_ff + diag(pull)`` after the bind has returned (``prepare_stages``:
         beside, or ``wait_for_stages``: when first needed). free,
         constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis
-        (not changed: a copy carries the offset); warnings: the bind's list.
+        (not changed: a copy carries the offset); pull: the detail size's ``(n_f,)`` pull at the bind
+        (``_pull``), or None; warnings: the bind's list.
         """
         started = time.perf_counter()
-        pull = self._pull(free)
         if pull is not None:
             free_c, constrained_c = self._compact[free], self._compact[constrained]
             coupling = restrict(self._energy, free_c, constrained_c)
@@ -325,9 +332,11 @@ class Deformer:
             carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
         self.timings["detail size"] = time.perf_counter() - started
         smooth_t, details = self._smooth_rest_and_details(phi_t)
-        # Taken in without a lock: what reads these waits for this job to end first, and the rigid
-        # steps read only the basis's weights (rows 4h + 3), which the offset does not change, or B'
-        # as a drag's warm start (the first step of a move does not read its start positions).
+        # Taken in without a lock: what reads these waits for this job to end first (the Linear
+        # result and B' check again under the lock, ``_lock_with_stages``; a small mesh's rigid drag,
+        # whose warm starts move by the basis with the offset, waits when it starts); a Rigid move
+        # reads only the basis's weights (rows 4h + 3), which the offset does not change, or B' as a
+        # start the first step of a move does not read.
         self._take_stages(smooth_t, details)
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
@@ -346,32 +355,57 @@ class Deformer:
                 self._stages_left = None
 
     def _wait_for_stages(self):
-        """Compute the stages a Rigid bind left for later, or wait for the job computing them; raise
-        ``ValueError`` if they could not be computed."""
+        """Start computing the stages a Rigid bind left for later if nothing does, and wait for them.
+
+        Raises ``ValueError`` if they could not be computed (also for running out of memory).
+        """
         self.prepare_stages()
         job = self._stages_job
-        if job is not None:
+        if job is None:
+            return
+        try:
             job.result()
+        except MemoryError:
+            raise ValueError(STAGES_OUT_OF_MEMORY) from None
 
-    def _drop_stages(self):
-        """Forget the stages a bind left for later; wait for a job computing them (a new bind follows)."""
-        with self._stages_lock:
-            self._stages_left = None
-            job, self._stages_job = self._stages_job, None
+    def _finish_stages_job(self):
+        """Wait for a job computing stages, whatever it gives (a new bind is about to replace them)."""
+        job = self._stages_job
         if job is not None:
             job.wait()
 
-    def stages_ready(self):
-        """Return True if B, the details and the basis with B's offset are in, False while a Rigid bind
-        has left them for later or a job computes them (``prepare_stages``)."""
+    @contextmanager
+    def _lock_with_stages(self):
+        """Hold the lock of a move's work arrays with the stages in (a rebind may come in between)."""
+        while True:
+            self._wait_for_stages()
+            self._lock.acquire()
+            if self._stages_in():
+                break
+            self._lock.release()
+        try:
+            yield
+        finally:
+            self._lock.release()
+
+    def _stages_in(self):
+        """Return True if no stages are left for later and no job computes them."""
         job = self._stages_job
         return self._stages_left is None and (job is None or job.done())
 
+    def stages_ready(self):
+        """Return True once nothing is left to wait for: B, the details and the basis with B's offset
+        are in (or their job failed, and what needs them raises its ``ValueError``); False while a
+        Rigid bind has left them for later or a job computes them (``prepare_stages``)."""
+        with self._stages_lock:
+            return self._stages_in()
+
     def wait_for_stages(self):
-        """Return once B, the details and the basis with B's offset are in: computed here, where a Rigid
-        bind left them for later (see ``_build_stages``), or by the job ``prepare_stages`` started. The
-        Linear result and the stages B and B' call it themselves. Raises ``ValueError`` if they could
-        not be computed."""
+        """Return once B, the details and the basis with B's offset are in: computed beside and waited
+        for, where a Rigid bind left them for later (see ``_build_stages``), or the job
+        ``prepare_stages`` started waited for. The Linear result, the stages B and B', ``basis`` and a
+        small mesh's ``rigid_steps`` wait for them themselves. Raises ``ValueError`` if they could not
+        be computed."""
         self._wait_for_stages()
 
     def _refactors_bind_factor(self, n_free):
@@ -399,6 +433,8 @@ class Deformer:
         self.n_handles = n_handles
         self.warnings = warnings
         self._phi_t = phi_t
+        with self._stages_lock:
+            self._stages_left = self._stages_job = None
         if stages:
             self._take_stages(*self._smooth_rest_and_details(phi_t))
 
@@ -451,8 +487,8 @@ class Deformer:
     @property
     def smooth_rest(self):
         """B, the smooth rest surface, ``(n, 3)`` (read-only; after a Rigid bind, once ``wait_for_stages``)."""
-        self._wait_for_stages()
-        return self._smooth_rest
+        with self._lock_with_stages():
+            return self._smooth_rest
 
     # ---------------------------------------------------------------- deforming
     def _smooth_into(self, transforms, smooth_work):
@@ -602,8 +638,7 @@ class Deformer:
         """
         T = check_transforms(transforms, self.n_handles)
         rotations = self.rotations if rotations is None else _checked_rotations(rotations)
-        self._wait_for_stages()  # the basis with B's offset (Linear), B (Rigid)
-        with self._lock:
+        with self._lock_with_stages():  # the basis with B's offset (Linear), B (Rigid)
             self._smooth_into(T, self._smooth_work)
             if rotations == "rigid" and len(self._free):
                 with self._rigid_lock:
@@ -626,9 +661,8 @@ class Deformer:
         check_out(out, len(self._rest))
         if (T == np.eye(4)).all():  # no motion: the details decode to exactly what they encode
             return _copy_into(self._rest, out)
-        if rotations == "linear" or self.rigid_iterations == 0:
-            self._wait_for_stages()  # the details, and the basis with B's offset (0 steps: B' as it is)
-        with self._lock:
+        needs_stages = rotations == "linear" or self.rigid_iterations == 0  # 0 steps: B' with B's offset
+        with self._lock_with_stages() if needs_stages else self._lock:
             smooth_work, result_work = self._smooth_work, self._result_work
             if rotations == "rigid" and len(self._free):
                 with self._rigid_lock:
@@ -684,8 +718,8 @@ class Deformer:
     @property
     def basis(self):
         """Phi, ``(n_f, 4H)``: ``B'[free_vertices] = Phi @ stack_h(T_h[:3].T)``."""
-        self._wait_for_stages()
-        return self._phi_t.T
+        with self._lock_with_stages():
+            return self._phi_t.T
 
 
 class RigidSteps:
@@ -706,8 +740,9 @@ class RigidSteps:
         self._blended = None  # the blended rotations retargets turn from: (free, fixed), or the clusters'
         self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
         self.steps_since_retarget = 0
-        if deformer.rigid_iterations == 0:
-            deformer._wait_for_stages()  # 0 steps: the result is B' with B's offset
+        if deformer.rigid_iterations == 0 or len(deformer._free) < COARSE_ABOVE:
+            # B' with B's offset: the result at 0 steps, and what a small mesh's retargets shift by
+            deformer._wait_for_stages()
         with deformer._rigid_lock:
             self._work = deformer._rest_t[:, deformer._order]  # by column; the vertices kept at rest stay
             coarse = len(deformer._free) and deformer._rigid_system("rest").coarse is not None

@@ -280,3 +280,33 @@ def test_a_rebind_right_after_a_rigid_bind_keeps_only_its_own_stages():
     np.testing.assert_array_equal(deformer.smooth_rest, fresh.smooth_rest)
     T = np.stack([np.eye(4), rigid(0.3)])
     np.testing.assert_array_equal(deformer.deform(T, rotations="linear"), fresh.deform(T))
+
+
+def test_a_failed_rebind_keeps_the_last_binds_stages_for_later():
+    vertices, triangles, ids, transforms = survey("bar")
+    deformer = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
+    with pytest.raises(ValueError):
+        deformer.rebind(np.full(len(vertices) + 1, -1))
+    linear = Deformer(vertices, triangles, ids, detail_size=0.05)
+    np.testing.assert_array_equal(deformer.smooth_rest, linear.smooth_rest)
+    np.testing.assert_array_equal(deformer.deform(transforms, rotations="linear"), linear.deform(transforms))
+
+
+def test_a_small_meshs_rigid_drag_is_the_same_before_its_stages_are_in():
+    """A drag's warm starts on a small mesh move by the basis with B's offset: its steps wait for it."""
+    vertices, triangles, ids, transforms = survey("bar")
+
+    def drag(deformer):
+        steps = deformer.rigid_steps(transforms * 0 + np.eye(4))
+        for fraction in (0.3, 0.6, 1.0):
+            pose = transforms.copy()
+            pose[1, :3, 3] *= fraction
+            steps.retarget(pose)
+            steps.step()
+        return steps.result()
+
+    waited = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
+    waited.wait_for_stages()
+    np.testing.assert_array_equal(
+        drag(Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")), drag(waited)
+    )

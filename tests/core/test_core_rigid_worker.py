@@ -59,6 +59,19 @@ def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch,
     assert np.array_equal(result.positions, deformer.deform(case.pose)) == full_per_move
 
 
+def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come():
+    """The Linear preview needs the stages a Rigid bind leaves for later: the worker does not wait
+    for them, it starts them and answers with the rigid steps."""
+    case, deformer = camel()
+    worker = RigidWorker(deformer)
+    worker.post(case.transforms(0.5), linear_first=True)
+    assert worker.wait(timeout=60)
+    answer = worker.take()
+    assert not answer.linear and not answer.final
+    deformer.wait_for_stages()  # started by the worker
+    assert deformer.stages_ready()
+
+
 def test_a_drags_first_pose_gets_the_linear_result_before_the_rigid_steps():
     """The worker computes the Linear preview too, so the caller's thread only writes results."""
     case, deformer = camel()
