@@ -273,25 +273,25 @@ class _SpokesAndRims:
         pair_sets = [(rows, cols)]
         if smooth_right is not None:
             pair_sets.append(tuple(np.asarray(ends, np.int32) for ends in smooth_right[:2]))
-        # Where each pair sits in the rings, found once; every term is then a sum by those places.
-        self.ring, places = _ring_places(pair_sets, n)
+        self.ring = _closed_rings(pair_sets, n)
         r = len(self.ring[1])
-        terms = {"covariance": [], "right": []}
-        for axis in range(3):  # one axis at a time: the (9m,) values of all six at once would double the peak
-            weighted = weights * rest_edges[axis]  # c_k e_k[axis], (3, m)
-            # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
-            at_corner = np.roll(weighted, -1, axis=0) - np.roll(weighted, -2, axis=0)  # a: by member c
-            # g_ti at corner r: its two edges, each times the weight of the corner opposite it.
-            s_a = rest_t[axis][corners]
-            w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
-            out_of_corner = w_ab * (s_a - np.roll(s_a, -1, axis=0)) + w_ac * (s_a - np.roll(s_a, -2, axis=0))
-            terms["covariance"].append(np.bincount(places[0], weights=_thrice(at_corner, 0), minlength=r))
-            terms["right"].append(np.bincount(places[0], weights=_thrice(out_of_corner, 1), minlength=r) / 3.0)  # h
-        self.covariance_terms, self.right_terms = (np.ascontiguousarray(np.stack(terms[name])) for name in terms)
+        compiled = kernels.rigid_fit()
+        if compiled is not None:  # the numpy code's sums, in one pass over the triangles a pair of corners
+            self.covariance_terms, right_sums = np.zeros((3, r)), np.zeros((3, r))
+            corners, weights = np.ascontiguousarray(corners), np.ascontiguousarray(weights)
+            compiled.ring_terms(
+                corners, weights, np.ascontiguousarray(rest_t), *self.ring, self.covariance_terms, right_sums
+            )
+            self.right_terms = right_sums / 3.0  # h
+        else:
+            self.covariance_terms, self.right_terms = _ring_terms_numpy(
+                self.ring, corners, weights, rest_t, rest_edges, n
+            )
         self.smooth_terms = None
         if smooth_right is not None:
-            smooth_values = smooth_right[2]
-            self.smooth_terms = np.stack([np.bincount(places[1], weights=v, minlength=r) for v in smooth_values])
+            rows, cols, smooth_values = smooth_right
+            places = _places(self.ring, np.asarray(rows), np.asarray(cols), n)
+            self.smooth_terms = np.stack([np.bincount(places, weights=v, minlength=r) for v in smooth_values])
         self._n = n
         self._matrices = None  # the numpy code's sparse matrices of the covariance, built on first use
         lengths_sq = (rest_edges**2).sum(axis=0)  # (3, m)
@@ -346,22 +346,50 @@ def _smooth_system(stiffness, mass, rest_t, n_free, smoothness):
     return system, (free_rows.row, free_rows.col, values)
 
 
-def _ring_places(pair_sets, n):
+def _closed_rings(pair_sets, n):
     """Return the closed rings of pairs (owner r, member c) over n vertices, as the CSR arrays
-    ``(n + 1,)`` and ``(r,)`` int32 (each ring sorted), and for each set of pairs the ``(e,)`` places
-    of its pairs in them.
+    ``(n + 1,)`` and ``(r,)`` int32 (each ring sorted).
 
-    pair_sets: ``(rows (e,), cols (e,))`` int32 arrays, pairs repeated as often as they occur. One CSR
-    conversion gives the rings; a pair's place is found by its key ``r n + c`` among the rings' sorted
-    keys (a mesh's pairs come in runs of nearby keys, so that search is quick and releases the lock).
+    pair_sets: ``(rows (e,), cols (e,))`` int32 arrays, pairs repeated as often as they occur.
     """
     all_rows, all_cols = (np.concatenate([pairs[i] for pairs in pair_sets]) for i in (0, 1))
     pattern = sp.csr_matrix((np.ones(len(all_rows)), (all_rows, all_cols)), shape=(n, n))
     pattern.sort_indices()
-    del all_rows, all_cols
-    ring_keys = pattern.tocoo().row.astype(np.int64) * n + pattern.indices
-    places = [np.searchsorted(ring_keys, rows.astype(np.int64) * n + cols) for rows, cols in pair_sets]
-    return (pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)), places
+    return pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)
+
+
+def _places(ring, rows, cols, n):
+    """Return where each pair (``rows`` (e,), ``cols`` (e,)) sits in the ``ring`` arrays (``_closed_rings``).
+
+    A pair's place is found by its key ``r n + c`` among the rings' sorted keys (a mesh's pairs come
+    in runs of nearby keys, so that search is quick and releases the lock).
+    """
+    start, members = ring
+    owners = sp.csr_matrix((np.ones(len(members)), members, start), shape=(n, n)).tocoo().row  # (not np.repeat's lock)
+    return np.searchsorted(owners.astype(np.int64) * n + members, rows.astype(np.int64) * n + cols)
+
+
+def _ring_terms_numpy(ring, corners, weights, rest_t, rest_edges, n):
+    """Return the ``(3, r)`` covariance terms ``a`` and right terms ``h`` of ``_SpokesAndRims`` in numpy
+    (where numba is missing; ``kernels._ring_terms`` sums the same terms in the same order).
+
+    corners, weights: ``(3, m)``; rest_t: ``(3, n)``; rest_edges: ``(3, 3, m)`` [axis, k, t], the edge
+    from corner k + 1 to k + 2.
+    """
+    places = _places(ring, _thrice(corners, 1), _thrice(corners, 0), n)  # pairs (owner r, member c)
+    r = len(ring[1])
+    terms = {"covariance": [], "right": []}
+    for axis in range(3):  # one axis at a time: the (9m,) values of all six at once would double the peak
+        weighted = weights * rest_edges[axis]  # c_k e_k[axis], (3, m)
+        # Corner c is the end of the edge opposite c + 1 and the start of the edge opposite c + 2.
+        at_corner = np.roll(weighted, -1, axis=0) - np.roll(weighted, -2, axis=0)  # a: by member c
+        # g_ti at corner r: its two edges, each times the weight of the corner opposite it.
+        s_a = rest_t[axis][corners]
+        w_ab, w_ac = np.roll(weights, -2, axis=0), np.roll(weights, -1, axis=0)
+        out_of_corner = w_ab * (s_a - np.roll(s_a, -1, axis=0)) + w_ac * (s_a - np.roll(s_a, -2, axis=0))
+        terms["covariance"].append(np.bincount(places, weights=_thrice(at_corner, 0), minlength=r))
+        terms["right"].append(np.bincount(places, weights=_thrice(out_of_corner, 1), minlength=r) / 3.0)  # h
+    return (np.ascontiguousarray(np.stack(terms[name])) for name in terms)
 
 
 def _fixed_in_reach(triangles, free, fixed, n):

@@ -8,7 +8,9 @@ over the faces and one over the vertices, instead of a pass an operation. The ri
 local fit (``arap.RigidRefinement``: the vertex normals, a covariance over the closed one-ring,
 Horn's matrix and a few power iterations per vertex, then the right side of the global solve) is
 three loops over the vertices, ``_normals_block``, ``_fit_rotations_range`` and
-``_rigid_right_side_range``, instead of some forty array passes. The decode and ``_normals_block``
+``_rigid_right_side_range``, instead of some forty array passes; and its bind sums the energy's
+terms on the rings in ``_ring_terms`` (the numpy code's sums in the same order: the same terms to
+the last bit, in a third of the time at a million vertices). The decode and ``_normals_block``
 share the normals' two loops (``_face_normals``, ``_unit_normal``). Every kernel releases the
 interpreter lock, so pieces of a pass run on the worker threads side by side.
 
@@ -29,11 +31,12 @@ import numpy as np
 
 class RigidKernels(NamedTuple):
     """The compiled loops of a rigid step (see ``arap.RigidRefinement``): the vertex normals, the
-    rotations and the right side."""
+    rotations and the right side; and of its bind, the energy's ring terms."""
 
     normals: Callable
     fit: Callable
     right_side: Callable
+    ring_terms: Callable
 
 
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
@@ -114,6 +117,7 @@ def _build():
             "normals": jit(_normals_block),
             "fit": jit(_fit_rotations_range),
             "right_side": jit(_rigid_right_side_range),
+            "ring_terms": jit(_ring_terms),
         }
         _try_decode(compiled["decode"])
         _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
@@ -153,7 +157,10 @@ def _try_rigid_fit(rigid):
     rigid.fit(positions, ring_start, ring_vertex, terms, np.zeros((3, 3)), unit_normals, start, 24, 0, 3, rotations,
               quaternions)  # fmt: skip
     rigid.right_side(rotations, ring_start, ring_vertex, terms, np.zeros((1, 3)), 0, 1, right_side)
-    results = (unit_normals, rotations, right_side)
+    triangle = np.arange(3, dtype=np.int64)[:, None]
+    covariance_terms, right_terms = np.zeros((3, 9)), np.zeros((3, 9))
+    rigid.ring_terms(triangle, np.ones((3, 1)), positions, ring_start, ring_vertex, covariance_terms, right_terms)
+    results = (unit_normals, rotations, right_side, covariance_terms, right_terms)
     if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
 
@@ -238,6 +245,41 @@ def _rigid_right_side_range(rotations, ring_start, ring_vertex, right_terms, fix
         out[i, 0] = b0 - fixed_part[i, 0]
         out[i, 1] = b1 - fixed_part[i, 1]
         out[i, 2] = b2 - fixed_part[i, 2]
+
+
+def _ring_terms(corners, weights, rest_t, ring_start, ring_vertex, covariance_terms, right_terms):
+    """Add the spokes-and-rims terms of every triangle into ``(3, r)`` covariance and right terms
+    (``arap._SpokesAndRims``: ``a_ij`` and three times ``h_ij``), in the ring's places.
+
+    corners: ``(3, m)`` int64 the triangles' corners; weights: ``(3, m)`` half cotangents by corner;
+    rest_t: ``(3, n)`` rest positions; the ring arrays as for ``_fit_rotations_range`` (each pair of
+    corners of a triangle in it). Each term gets its pairs (owner j, member c) of every triangle in
+    the order the numpy code's ``bincount`` sums them, j, then c, then the triangles, with the same
+    operations: the same terms to the last bit.
+    """
+    m = corners.shape[1]
+    sx, sy, sz = rest_t[0], rest_t[1], rest_t[2]
+    for j in range(3):
+        j1, j2 = (j + 1) % 3, (j + 2) % 3
+        for c in range(3):
+            c1, c2 = (c + 1) % 3, (c + 2) % 3
+            for t in range(m):
+                owner, member = corners[j, t], corners[c, t]
+                k = ring_start[owner]
+                while ring_vertex[k] != member:
+                    k += 1
+                # the rest edges opposite corners c + 1 (from c + 2 to c) and c + 2 (from c to c + 1)
+                u, v = corners[c1, t], corners[c2, t]
+                w_1, w_2 = weights[c1, t], weights[c2, t]
+                covariance_terms[0, k] += w_1 * (sx[member] - sx[v]) - w_2 * (sx[u] - sx[member])
+                covariance_terms[1, k] += w_1 * (sy[member] - sy[v]) - w_2 * (sy[u] - sy[member])
+                covariance_terms[2, k] += w_1 * (sz[member] - sz[v]) - w_2 * (sz[u] - sz[member])
+                # the edges out of the owner's corner, each times the weight of the corner opposite it
+                a, b = corners[j1, t], corners[j2, t]
+                w_ab, w_ac = weights[j2, t], weights[j1, t]
+                right_terms[0, k] += w_ab * (sx[owner] - sx[a]) + w_ac * (sx[owner] - sx[b])
+                right_terms[1, k] += w_ab * (sy[owner] - sy[a]) + w_ac * (sy[owner] - sy[b])
+                right_terms[2, k] += w_ab * (sz[owner] - sz[a]) + w_ac * (sz[owner] - sz[b])
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,

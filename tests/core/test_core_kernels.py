@@ -110,3 +110,16 @@ def test_a_numba_that_cannot_compile_leaves_the_numpy_code_with_one_warning(monk
     with pytest.warns(UserWarning, match="numba could not be used"):
         assert kernels.decoder() is None
     assert kernels.decoder() is None and kernels.rigid_fit() is None  # decided once
+
+
+@pytest.mark.parametrize("name", sorted(SURVEY_SCENARIOS))
+def test_the_compiled_ring_terms_are_the_numpy_terms_to_the_last_bit(name, monkeypatch):
+    """A rigid bind's energy terms (``arap._SpokesAndRims``), summed by the compiled loop or by numpy."""
+    vertices, triangles, ids, _transforms = survey(name)
+    size = default_detail_size(vertices, triangles)
+    compiled = Deformer(vertices, triangles, ids, detail_size=size, rotations="rigid")._rigid["rest"]._energy
+    monkeypatch.setattr(kernels, "_compiled", [{}])
+    with_numpy = Deformer(vertices, triangles, ids, detail_size=size, rotations="rigid")._rigid["rest"]._energy
+    for terms in ("covariance_terms", "right_terms"):
+        np.testing.assert_array_equal(getattr(compiled, terms), getattr(with_numpy, terms))
+    assert np.abs(compiled.covariance_terms).max() > 0
