@@ -17,11 +17,12 @@ Two options go past the course, both off by default (then the method is the cour
   surface like a rod instead of shearing or pinching it, and a grabbed handle stretches its
   surroundings instead of folding them.
   The smooth deformed stage B' is the same refinement of B.
-  The Rigid result needs neither B nor its details, so a Rigid bind returns once the rigid system is
-  built, having factored ``A_ff`` once (for the basis), and leaves B, the details and the basis with
-  B's offset for later: computed beside (``Deformer.prepare_stages``, which the add-on calls after
-  every bind) or when first needed (the Linear result and the stages B and B' wait for them); a
-  Linear bind computes them before it returns.
+  A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of ``COARSE_ABOVE``
+  free vertices or more returns once the rigid system is built, having factored ``A_ff`` once (for
+  the basis), and leaves B, the details and the basis with B's offset for later: computed beside
+  (``Deformer.prepare_stages``, which the add-on calls after every bind) or when first needed (the
+  Linear result and the stages B and B' wait for them). A Linear bind, and a Rigid bind of a
+  smaller mesh (whose drags start from the basis with B's offset), computes them before it returns.
 """
 
 import threading
@@ -107,9 +108,9 @@ class Deformer:
     parts of B). A move reuses the deformer's work arrays: calls from several threads take turns
     (and a ``RigidSteps`` takes turns with the rigid moves only).
 
-    With Rigid rotations the constructor returns before B and the details are in (see the module,
-    ``prepare_stages`` and ``wait_for_stages``); ``timings`` gains their ``"detail size"`` and
-    ``"stages"`` seconds once they are.
+    With Rigid rotations and ``COARSE_ABOVE`` free vertices or more, the constructor returns before B
+    and the details are in (see the module, ``prepare_stages`` and ``wait_for_stages``); ``timings``
+    gains their ``"detail size"`` and ``"stages"`` seconds once they are.
 
     Vertices that cannot be solved for stay exactly at rest, with a note in ``warnings``: a vertex in no
     triangle, a vertex only in degenerate triangles, and a connected part with no handle vertex.
@@ -236,9 +237,11 @@ class Deformer:
             rigid_build = Beside(
                 partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
             )
+        # A large mesh's Rigid result needs no stages; a small one's drags do (``RigidSteps.retarget``).
+        later = bool(rigid) and len(free) >= COARSE_ABOVE
         try:
-            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull=not rigid)
-            self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=not rigid)
+            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull=not later)
+            self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=not later)
         except BaseException:
             if handover is not None:
                 handover.close()  # the build waiting for the bind's factor ends (it is not needed), and is waited for
@@ -250,7 +253,7 @@ class Deformer:
         self.empty_handles = empty
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
-            # What the Rigid result does not need is left for later (see ``_build_stages``).
+        if later:  # what the Rigid result does not need is left for later (see ``_build_stages``)
             with self._stages_lock:
                 self._stages_left = (free, constrained, phi_t, self._pull(free), warnings)
         if progress:
@@ -310,9 +313,10 @@ class Deformer:
         """Compute what a Rigid bind leaves for later: B with the detail size's pull, the basis carrying
         its offset, and the details; then take them in.
 
-        The Rigid result needs none of them (its steps keep S itself rigid, and start from the basis's
-        weights, which the offset leaves as they are): they serve the Linear rotations, the stages B and
-        B', and a drag's first preview. So a Rigid bind factors ``A_ff`` once, for the basis, instead of
+        A large mesh's Rigid result needs none of them (its steps keep S itself rigid, and start from
+        the basis's weights, which the offset leaves as they are): they serve the Linear rotations, the
+        stages B and B', and a drag's first preview. So a Rigid bind of ``COARSE_ABOVE`` free vertices
+        or more factors ``A_ff`` once, for the basis, instead of
         twice, and this factors ``A_ff + diag(pull)`` after the bind has returned (``prepare_stages``:
         beside, or ``wait_for_stages``: when first needed). free,
         constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis
@@ -333,10 +337,10 @@ class Deformer:
         self.timings["detail size"] = time.perf_counter() - started
         smooth_t, details = self._smooth_rest_and_details(phi_t)
         # Taken in without a lock: what reads these waits for this job to end first (the Linear
-        # result and B' check again under the lock, ``_lock_with_stages``; a small mesh's rigid drag,
-        # whose warm starts move by the basis with the offset, waits when it starts); a Rigid move
-        # reads only the basis's weights (rows 4h + 3), which the offset does not change, or B' as a
-        # start the first step of a move does not read.
+        # result and B' check again under the lock, ``_lock_with_stages``); a Rigid move of a large
+        # mesh reads only the basis's weights (rows 4h + 3), which the offset does not change (its
+        # drags restart from the coarse problem's rotations: a small mesh's retargets shift by the
+        # basis with the offset, which is why its Rigid bind computes the stages at once).
         self._take_stages(smooth_t, details)
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
@@ -403,8 +407,8 @@ class Deformer:
     def wait_for_stages(self):
         """Return once B, the details and the basis with B's offset are in: computed beside and waited
         for, where a Rigid bind left them for later (see ``_build_stages``), or the job
-        ``prepare_stages`` started waited for. The Linear result, the stages B and B', ``basis`` and a
-        small mesh's ``rigid_steps`` wait for them themselves. Raises ``ValueError`` if they could not
+        ``prepare_stages`` started waited for. The Linear result, the stages B and B', ``basis`` and
+        ``rigid_steps`` with 0 iterations wait for them themselves. Raises ``ValueError`` if they could not
         be computed."""
         self._wait_for_stages()
 
@@ -740,9 +744,8 @@ class RigidSteps:
         self._blended = None  # the blended rotations retargets turn from: (free, fixed), or the clusters'
         self._restart = False  # a coarse drag starts the full problem anew from the coarse rotations
         self.steps_since_retarget = 0
-        if deformer.rigid_iterations == 0 or len(deformer._free) < COARSE_ABOVE:
-            # B' with B's offset: the result at 0 steps, and what a small mesh's retargets shift by
-            deformer._wait_for_stages()
+        if deformer.rigid_iterations == 0:
+            deformer._wait_for_stages()  # B' with B's offset: the result at 0 steps
         with deformer._rigid_lock:
             self._work = deformer._rest_t[:, deformer._order]  # by column; the vertices kept at rest stay
             coarse = len(deformer._free) and deformer._rigid_system("rest").coarse is not None

@@ -103,7 +103,6 @@ def test_rigid_live_edit_drags_rigidly_and_settles_to_the_update_result(scene_wi
     settle(session, now, glue)
     move(empty, 0.5)
     deformer = glue.binding.ensure_binding(ob).deformer
-    deformer.wait_for_stages()  # the bind's (a few ms here): without them the worker skips the preview
     with deformer._rigid_lock:  # the warm step waits: the worker's Linear preview comes first
         assert session.tick() == "idle"  # the first tick of a drag posts the pose; the worker computes
         shown_linear = tick_until_updated(session)
@@ -168,7 +167,6 @@ def test_follow_empties_drags_rigidly_and_settles_to_the_update_result(scene_wit
     monkeypatch.setattr(follow, "clock", lambda: now[0])
     empty.matrix_world = Matrix.Translation((0.0, 0.0, 0.5)) @ empty.matrix_world  # dragged, not evaluated yet
     deformer = glue.binding.ensure_binding(ob).deformer
-    deformer.wait_for_stages()  # the bind's (a few ms here): without them the worker skips the preview
     with deformer._rigid_lock:  # the warm step waits: the worker's Linear preview comes first
         follow.update_followers(bpy.context.scene, preview=True)  # posts the pose
         for _ in range(600):

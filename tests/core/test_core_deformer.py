@@ -229,10 +229,18 @@ def test_progress_reaches_one(bar):
     assert seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen) and seen == sorted(seen)
 
 
+@pytest.fixture
+def large(monkeypatch):
+    """Treat every mesh as large: its Rigid bind leaves the stages for later (``COARSE_ABOVE``)."""
+    from deform_addon.core import deformer as deformer_module
+
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+
+
 @pytest.mark.parametrize("detail_size", [0.0, 0.05])
-def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail_size):
-    """A Rigid bind leaves B, its details and the basis's offset for later: once in, they are the
-    Linear bind's, bit for bit, and the Rigid result does not change when they come in."""
+def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail_size, large):
+    """A large mesh's Rigid bind leaves B, its details and the basis's offset for later: once in,
+    they are the Linear bind's, bit for bit, and the Rigid result does not change when they come in."""
     vertices, triangles, ids, transforms = survey("bar")
     linear = Deformer(vertices, triangles, ids, detail_size=detail_size)
     deformer = Deformer(vertices, triangles, ids, detail_size=detail_size, rotations="rigid")
@@ -253,7 +261,7 @@ def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail
 
 
 @pytest.mark.parametrize("beside", [False, True])
-def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages(beside):
+def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages(beside, large):
     """Asked for at once from several threads, computed there or beside, the stages are all there."""
     from concurrent.futures import ThreadPoolExecutor
 
@@ -268,7 +276,7 @@ def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages(beside):
         np.testing.assert_array_equal(result, expected)
 
 
-def test_a_rebind_right_after_a_rigid_bind_keeps_only_its_own_stages():
+def test_a_rebind_right_after_a_rigid_bind_keeps_only_its_own_stages(large):
     vertices, triangles = read_mesh(COURSE / "woody-lo.off")
     first = np.where(vertices[:, 1] > np.percentile(vertices[:, 1], 90), 0, -1)
     second = first.copy()
@@ -282,7 +290,7 @@ def test_a_rebind_right_after_a_rigid_bind_keeps_only_its_own_stages():
     np.testing.assert_array_equal(deformer.deform(T, rotations="linear"), fresh.deform(T))
 
 
-def test_a_failed_rebind_keeps_the_last_binds_stages_for_later():
+def test_a_failed_rebind_keeps_the_last_binds_stages_for_later(large):
     vertices, triangles, ids, transforms = survey("bar")
     deformer = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
     with pytest.raises(ValueError):
@@ -292,8 +300,9 @@ def test_a_failed_rebind_keeps_the_last_binds_stages_for_later():
     np.testing.assert_array_equal(deformer.deform(transforms, rotations="linear"), linear.deform(transforms))
 
 
-def test_a_small_meshs_rigid_drag_is_the_same_before_its_stages_are_in():
-    """A drag's warm starts on a small mesh move by the basis with B's offset: its steps wait for it."""
+def test_a_small_meshs_rigid_bind_has_its_stages_at_once_for_its_drags():
+    """A small mesh's drag retargets by the basis with B's offset: its Rigid bind computes the
+    stages before it returns, and its drags are what they would be with them."""
     vertices, triangles, ids, transforms = survey("bar")
 
     def drag(deformer):
@@ -305,8 +314,10 @@ def test_a_small_meshs_rigid_drag_is_the_same_before_its_stages_are_in():
             steps.step()
         return steps.result()
 
-    waited = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
-    waited.wait_for_stages()
+    deformer = Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")
+    assert deformer.stages_ready() and deformer.timings["detail size"] > 0
+    linear = Deformer(vertices, triangles, ids, detail_size=0.05)
+    np.testing.assert_array_equal(deformer.basis, linear.basis)
     np.testing.assert_array_equal(
-        drag(Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid")), drag(waited)
+        drag(deformer), drag(Deformer(vertices, triangles, ids, detail_size=0.05, rotations="rigid"))
     )

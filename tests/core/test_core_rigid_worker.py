@@ -59,10 +59,14 @@ def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch,
     assert np.array_equal(result.positions, deformer.deform(case.pose)) == full_per_move
 
 
-def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come():
-    """The Linear preview needs the stages a Rigid bind leaves for later: the worker does not wait
-    for them, it starts them and answers with the rigid steps."""
+def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come(monkeypatch):
+    """The Linear preview needs the stages a large mesh's Rigid bind leaves for later: the worker does
+    not wait for them, it starts them and answers with the rigid steps."""
+    from deform_addon.core import deformer as deformer_module
+
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)  # the camel as a large mesh
     case, deformer = camel()
+    assert not deformer.stages_ready()
     worker = RigidWorker(deformer)
     worker.post(case.transforms(0.5), linear_first=True)
     assert worker.wait(timeout=60)
