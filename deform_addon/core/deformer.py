@@ -17,12 +17,13 @@ Two options go past the course, both off by default (then the method is the cour
   surface like a rod instead of shearing or pinching it, and a grabbed handle stretches its
   surroundings instead of folding them.
   The smooth deformed stage B' is the same refinement of B.
-  A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of ``COARSE_ABOVE``
-  free vertices or more returns once the rigid system is built, having factored ``A_ff`` once (for
-  the basis), and leaves B, the details and the basis with B's offset for later: computed beside
-  (``Deformer.prepare_stages``, which the add-on calls after every bind) or when first needed (the
-  Linear result and the stages B and B' wait for them). A Linear bind, and a Rigid bind of a
-  smaller mesh (whose drags start from the basis with B's offset), computes them before it returns.
+  A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of
+  ``STAGES_LATER_ABOVE`` free vertices or more returns once the rigid system is built, having
+  factored ``A_ff`` once (for the basis), and leaves B, the details and the basis with B's offset
+  for later: computed beside (``Deformer.prepare_stages``, which the add-on calls after every bind)
+  or when first needed (the Linear result and the stages B and B' wait for them). A Linear bind, and
+  a Rigid bind of a smaller mesh (below ``COARSE_ABOVE`` its drags start from the basis with B's
+  offset), computes them before it returns.
 """
 
 import threading
@@ -88,6 +89,12 @@ FINE_STEPS = 1
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
 
+#: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
+#: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
+#: bi-Laplacian factored once instead of twice), at 160k about a second, which is not worth a job
+#: running beside the first moves after the bind.
+STAGES_LATER_ABOVE = 300_000
+
 STAGES_OUT_OF_MEMORY = (
     "The smooth rest surface B could not be computed: the computer ran out of memory for its factorisation."
 )
@@ -108,7 +115,7 @@ class Deformer:
     parts of B). A move reuses the deformer's work arrays: calls from several threads take turns
     (and a ``RigidSteps`` takes turns with the rigid moves only).
 
-    With Rigid rotations and ``COARSE_ABOVE`` free vertices or more, the constructor returns before B
+    With Rigid rotations and ``STAGES_LATER_ABOVE`` free vertices or more, the constructor returns before B
     and the details are in (see the module, ``prepare_stages`` and ``wait_for_stages``); ``timings``
     gains their ``"detail size"`` and ``"stages"`` seconds once they are.
 
@@ -238,7 +245,7 @@ class Deformer:
                 partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
             )
         # A large mesh's Rigid result needs no stages; a small one's drags do (``RigidSteps.retarget``).
-        later = bool(rigid) and len(free) >= COARSE_ABOVE
+        later = bool(rigid) and len(free) >= max(COARSE_ABOVE, STAGES_LATER_ABOVE)
         try:
             phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull=not later)
             self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=not later)
@@ -315,8 +322,8 @@ class Deformer:
 
         A large mesh's Rigid result needs none of them (its steps keep S itself rigid, and start from
         the basis's weights, which the offset leaves as they are): they serve the Linear rotations, the
-        stages B and B', and a drag's first preview. So a Rigid bind of ``COARSE_ABOVE`` free vertices
-        or more factors ``A_ff`` once, for the basis, instead of
+        stages B and B', and a drag's first preview. So a Rigid bind of ``STAGES_LATER_ABOVE`` free
+        vertices or more factors ``A_ff`` once, for the basis, instead of
         twice, and this factors ``A_ff + diag(pull)`` after the bind has returned (``prepare_stages``:
         beside, or ``wait_for_stages``: when first needed). free,
         constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis

@@ -231,10 +231,11 @@ def test_progress_reaches_one(bar):
 
 @pytest.fixture
 def large(monkeypatch):
-    """Treat every mesh as large: its Rigid bind leaves the stages for later (``COARSE_ABOVE``)."""
+    """Treat every mesh as large: its Rigid bind leaves the stages for later (``STAGES_LATER_ABOVE``)."""
     from deform_addon.core import deformer as deformer_module
 
     monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+    monkeypatch.setattr(deformer_module, "STAGES_LATER_ABOVE", 0)
 
 
 @pytest.mark.parametrize("detail_size", [0.0, 0.05])

@@ -65,6 +65,7 @@ def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_st
     from deform_addon.core import deformer as deformer_module
 
     monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)  # the camel as a large mesh
+    monkeypatch.setattr(deformer_module, "STAGES_LATER_ABOVE", 0)
     case, deformer = camel()
     assert not deformer.stages_ready()
     worker = RigidWorker(deformer)
