@@ -286,7 +286,7 @@ class Deformer:
             factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
             self.timings["factor"] = time.perf_counter() - factor_started
             if pull is not None:
-                smooth_free_t = smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
+                smooth_free_t = self._smooth_rest_free(pull, free, constrained, coupling, factor)
                 factor = _back_to_own_matrix(factor, lambda: self._system(free_c), warnings)
                 self.timings["detail size"] = time.perf_counter() - factor_started - self.timings["factor"]
             if progress:
@@ -304,7 +304,7 @@ class Deformer:
                 factor.release()  # beside the lock, where a bind may run beside Blender's main thread
             del factor
             if pull is not None:
-                carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
+                _carry_smooth_rest(phi_t, smooth_free_t)
         else:
             phi_t = np.zeros((4 * n_handles, 0))
             self.timings["factor"] = self.timings["basis"] = 0.0
@@ -315,6 +315,11 @@ class Deformer:
         if self.detail_size == 0:
             return None
         return detail_pull(self._operators.mass[self._compact[free]], self.detail_size)
+
+    def _smooth_rest_free(self, pull, free, constrained, coupling, factor):
+        """Return B at the ``(n_f,)`` free vertices by axis, ``(3, n_f)``, for the ``(n_f,)`` pull;
+        coupling: ``A_fc``; factor: of ``A_ff + diag(pull)`` (``smooth_rest.smooth_rest_free``)."""
+        return smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
 
     def _build_stages(self, free, constrained, phi_t, pull, warnings):
         """Compute what a Rigid bind leaves for later: B with the detail size's pull, the basis carrying
@@ -336,11 +341,11 @@ class Deformer:
             coupling = restrict(self._energy, free_c, constrained_c)
             factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
             try:
-                smooth_free_t = smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
+                smooth_free_t = self._smooth_rest_free(pull, free, constrained, coupling, factor)
             finally:
                 factor.release()
             phi_t = phi_t.copy()
-            carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
+            _carry_smooth_rest(phi_t, smooth_free_t)
         self.timings["detail size"] = time.perf_counter() - started
         smooth_t, details = self._smooth_rest_and_details(phi_t)
         # Taken in without a lock: what reads these waits for this job to end first (the Linear
@@ -932,6 +937,11 @@ def _back_to_own_matrix(factor, matrix, warnings):
     except ValueError:
         factor.release()
         return _factor_with_fallback(matrix(), warnings, lower=True)
+
+
+def _carry_smooth_rest(phi_t, smooth_free_t):
+    """Fold B's ``(3, n_f)`` offset from the course's B into the ``(4H, n_f)`` basis, in place."""
+    carry_offset(phi_t, smooth_free_t - _identity_product(phi_t))
 
 
 def _identity_product(phi_t):
