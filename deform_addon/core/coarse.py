@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from . import nogil_solve
+from . import kernels, nogil_solve
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 from .solver import BACKENDS, SparseCholesky
 
@@ -84,7 +84,7 @@ class CoarseRigid:
         )
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
 
-        reduced = (subspace.T @ (system_ff @ subspace)).tocsc()
+        reduced = _sandwich(subspace, system_ff.tocsr(), subspace).tocsc()  # U^T S U
         # Clusters that are flat leave the affine map's normal column without energy: a small ridge
         # keeps the reduced system definite without moving what the positions see.
         reduced = reduced + 1e-9 * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
@@ -93,22 +93,28 @@ class CoarseRigid:
         # 23 ms); elsewhere cvxopt solves column by column, and cholespy's few columns cost far less.
         fastest = None if nogil_solve.available() else "cholespy" if "cholespy" in BACKENDS else None
         self.factor = SparseCholesky(reduced, fastest)
-        self._fixed_map = (subspace.T @ coupling).tocsr()  # U^T A_fc, (4k, n_u)
+        subspace_t = subspace.T.tocsr()
+        self._fixed_map = (subspace_t @ coupling).tocsr()  # U^T A_fc, (4k, n_u)
 
         # The right side of the clusters' rows, sum_b U^T H_b O R[a, b], with O the owner of each used
         # vertex's rotation (its cluster, or its handle for a fixed one): one (4k, 3 (k + H)) matrix.
         owners = np.concatenate([self.labels, k + np.asarray(fixed_handle, dtype=np.int64)])
         owner_matrix = sp.csr_matrix((np.ones(n_used), (np.arange(n_used), owners)), shape=(n_used, k + n_handles))
+        # U over the used vertices, with rows of zeros for the fixed ones (which the free maps leave out)
+        used_subspace = sp.csr_matrix(
+            (subspace.data, subspace.indices, np.pad(subspace.indptr, (0, n_used - n_free), mode="edge")),
+            shape=(n_used, 4 * k),
+        )
+        members_t = members.T.tocsr()
+        each_cluster = sp.identity(k, format="csr")
         right_maps, free_maps, fixed_maps = [], [], []
         for axis in range(3):
             right = sp.csr_matrix((right_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
-            right_maps.append(subspace.T @ (right @ owner_matrix))
-            covariance = (
-                members.T @ sp.csr_matrix((covariance_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
-            )
-            covariance = covariance.tocsc()
-            free_maps.append(covariance[:, :n_free] @ subspace)
-            fixed_maps.append(covariance[:, n_free:])
+            right_maps.append(subspace_t @ (right @ owner_matrix))
+            ring_covariance = sp.csr_matrix((covariance_terms[axis], neighbours, start), shape=(n_used, n_used))
+            covariance = (members_t @ ring_covariance[:n_free]).sorted_indices()  # each sum over j in order
+            free_maps.append(_sandwich(each_cluster, covariance, used_subspace))
+            fixed_maps.append(covariance.tocsc()[:, n_free:])
         self._right_map = sp.hstack(right_maps).tocsr()
         # The clusters' covariances, rows a k + c: sum over c's rows of A_a, times U (free) or as it is (fixed).
         self._covariance_free = sp.vstack(free_maps).tocsr()  # (3k, 4k)
@@ -192,6 +198,24 @@ class CoarseIterate:
         stacked = self._coarse._covariance_free @ self._positions + self._fixed_covariance  # row a k + c, column b
         covariance = np.ascontiguousarray(stacked.reshape(3, k, 3).transpose(0, 2, 1))
         return fit_quaternions(covariance, self.quaternions, POWER_STEPS)
+
+
+def _sandwich(left, middle, right):
+    """Return ``L^T M R`` as CSR ``(p, q)`` for CSR L ``(n, p)``, M ``(n, m)`` and R ``(m, q)``, where
+    p and q are the coarse problem's sizes (a few thousand) and n, m the mesh's.
+
+    The compiled ``kernels._sandwich`` sums it into a dense matrix without forming ``M R`` (a
+    million-vertex mesh's ``S U`` has some fifty million entries); scipy's products do otherwise.
+    """
+    compiled = kernels.rigid_fit()
+    if compiled is None:
+        return (left.T @ (middle @ right)).tocsr()
+    out = np.zeros((left.shape[1], right.shape[1]))
+    compiled.sandwich(
+        left.indptr, left.indices, left.data, middle.indptr, middle.indices, middle.data,
+        right.indptr, right.indices, right.data, out,
+    )  # fmt: skip
+    return sp.csr_matrix(out)
 
 
 def _hemisphere_signs(quaternions, references):

@@ -10,9 +10,10 @@ Horn's matrix and a few power iterations per vertex, then the right side of the 
 three loops over the vertices, ``_normals_block``, ``_fit_rotations_range`` and
 ``_rigid_right_side_range``, instead of some forty array passes; and its bind sums the energy's
 terms on the rings in ``_ring_terms`` (the numpy code's sums in the same order: the same terms to
-the last bit, in a third of the time at a million vertices). The decode and ``_normals_block``
-share the normals' two loops (``_face_normals``, ``_unit_normal``). Every kernel releases the
-interpreter lock, so pieces of a pass run on the worker threads side by side.
+the last bit, in a third of the time at a million vertices) and the coarse problem's Galerkin
+products in ``_sandwich`` (scipy's sums, without the mesh-sized middle product). The decode and
+``_normals_block`` share the normals' two loops (``_face_normals``, ``_unit_normal``). Every kernel
+releases the interpreter lock, so pieces of a pass run on the worker threads side by side.
 
 numba is imported on first use, and the compiled code is cached on disk next to this file (the first
 use on a machine compiles it). Without numba, or with the environment variable
@@ -37,6 +38,7 @@ class RigidKernels(NamedTuple):
     fit: Callable
     right_side: Callable
     ring_terms: Callable
+    sandwich: Callable
 
 
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
@@ -118,6 +120,7 @@ def _build():
             "fit": jit(_fit_rotations_range),
             "right_side": jit(_rigid_right_side_range),
             "ring_terms": jit(_ring_terms),
+            "sandwich": jit(_sandwich),
         }
         _try_decode(compiled["decode"])
         _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
@@ -160,7 +163,10 @@ def _try_rigid_fit(rigid):
     triangle = np.arange(3, dtype=np.int64)[:, None]
     covariance_terms, right_terms = np.zeros((3, 9)), np.zeros((3, 9))
     rigid.ring_terms(triangle, np.ones((3, 1)), positions, ring_start, ring_vertex, covariance_terms, right_terms)
-    results = (unit_normals, rotations, right_side, covariance_terms, right_terms)
+    product = np.zeros((3, 3))
+    rigid.sandwich(ring_start, ring_vertex, terms[0], ring_start, ring_vertex, terms[1], ring_start, ring_vertex,
+                   terms[2], product)  # fmt: skip
+    results = (unit_normals, rotations, right_side, covariance_terms, right_terms, product)
     if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
 
@@ -280,6 +286,42 @@ def _ring_terms(corners, weights, rest_t, ring_start, ring_vertex, covariance_te
                 right_terms[0, k] += w_ab * (sx[owner] - sx[a]) + w_ac * (sx[owner] - sx[b])
                 right_terms[1, k] += w_ab * (sy[owner] - sy[a]) + w_ac * (sy[owner] - sy[b])
                 right_terms[2, k] += w_ab * (sz[owner] - sz[a]) + w_ac * (sz[owner] - sz[b])
+
+
+def _sandwich(left_start, left_column, left_value, middle_start, middle_column, middle_value, right_start,
+              right_column, right_value, out):  # fmt: skip
+    """Add ``L^T M R`` into the dense ``(p, q)`` out, for CSR matrices L ``(n, p)``, M ``(n, m)`` and
+    R ``(m, q)`` given by their arrays (start, column, value), without forming ``M R``.
+
+    The Galerkin products of the coarse problem (``coarse.CoarseRigid``: ``U^T S U`` and the like)
+    are small, but ``M R`` is as large as the mesh (tens of entries a vertex): row by row, ``M R``'s
+    row i is summed into a dense row (over M's row in its order) and its outer product with L's row i
+    added to out, so each entry of out sums over i in increasing order.
+    """
+    n, q = len(left_start) - 1, out.shape[1]
+    row = np.zeros(q)
+    touched = np.empty(q, dtype=np.int64)
+    seen = np.zeros(q, dtype=np.bool_)
+    for i in range(n):
+        count = 0
+        for s in range(middle_start[i], middle_start[i + 1]):
+            j, factor = middle_column[s], middle_value[s]
+            for r in range(right_start[j], right_start[j + 1]):
+                column = right_column[r]
+                if not seen[column]:
+                    seen[column] = True
+                    touched[count] = column
+                    count += 1
+                row[column] += factor * right_value[r]
+        for t in range(left_start[i], left_start[i + 1]):
+            target, weight = left_column[t], left_value[t]
+            for c in range(count):
+                column = touched[c]
+                out[target, column] += weight * row[column]
+        for c in range(count):
+            column = touched[c]
+            row[column] = 0.0
+            seen[column] = False
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,

@@ -10,7 +10,7 @@ from helpers_drag import dragged
 
 from benchmarks.cases import rotation_about, tube_scene
 from benchmarks.real_cases import other_real_cases
-from deform_addon.core import Deformer
+from deform_addon.core import Deformer, kernels
 from deform_addon.core import deformer as deformer_module
 from deform_addon.core.coarse import CoarseRigid
 from deform_addon.core.quality import measure
@@ -102,3 +102,18 @@ def test_the_steps_of_one_pose_on_the_coarse_path_are_the_rigid_result_to_the_la
     for _ in range(steps.full_steps):
         steps.step()
     np.testing.assert_array_equal(steps.result(), deformer.deform(case.pose))
+
+
+def test_the_compiled_coarse_products_are_scipys_to_the_last_bit(coarse_path, monkeypatch):
+    """The reduced system and the clusters' covariance maps, summed by ``kernels._sandwich`` or by scipy."""
+    case = SCENES["camel head (course), snout pulled"]
+    compiled = coarse_of(Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid"))
+    monkeypatch.setattr(kernels, "_compiled", [{}])
+    with_scipy = coarse_of(Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid"))
+    assert compiled.factor.size == with_scipy.factor.size
+    for name in ("_covariance_free", "_right_map", "_fixed_map"):
+        ours, theirs = getattr(compiled, name), getattr(with_scipy, name)
+        assert ours.nnz > 0
+        np.testing.assert_array_equal(ours.toarray(), theirs.toarray())
+    rest = np.random.default_rng(3).standard_normal((compiled.factor.size, 3))
+    np.testing.assert_array_equal(compiled.factor.solve(rest), with_scipy.factor.solve(rest))
