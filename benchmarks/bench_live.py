@@ -143,6 +143,9 @@ def reopened(case, ticks, folder):
     empty_names = [None if empty is None else empty.name for empty in empties]
     path = str(folder / "reopened.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
+    # As in a window, whose event loop starts the rebuilds once the file is open (the handler starts
+    # them here: no operator is called under a context override meanwhile; ``beside``).
+    blender_session.glue("beside").THREADS_BESIDE_SCRIPTS = True
     bpy.ops.wm.open_mainfile(filepath=path)
     opened = time.perf_counter()
     ob = bpy.data.objects[name]

@@ -54,11 +54,13 @@ def budget(case, frames):
     measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
     bound = time.perf_counter()
     bind_s = bound - started
+    deformer = blender_session.glue("binding").ensure_binding(ob).deformer
+    deformer.prepare_stages()  # as Blender's event loop does once the bind has returned (``beside``)
     measure.pose_empties(empties, binds, case.pose)
     bpy.context.view_layer.update()
     measure.run_operator(bpy.ops.object.detail_deform_update, ob)  # while the bind's stages are computed beside
     first_update_s = time.perf_counter() - bound
-    blender_session.glue("binding").ensure_binding(ob).deformer.wait_for_stages()
+    deformer.wait_for_stages()
     stages_s = time.perf_counter() - bound
     updates = []
     for _ in range(5):

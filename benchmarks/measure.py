@@ -200,16 +200,15 @@ def remove_objects(objects):
     gc.collect()
 
 
-def active(ob):
-    """A context override making ob the active, selected object."""
-    bpy.context.view_layer.objects.active = ob
-    ob.select_set(True)
-    return bpy.context.temp_override(object=ob, active_object=ob, selected_objects=[ob])
-
-
 def run_operator(operator, ob, **kwargs):
-    with active(ob):
-        result = operator(**kwargs)
+    """Run a Detail Deform operator on ob, made the active, selected object as an artist's click does.
+
+    Not under ``context.temp_override``: the benchmark stands in for Blender's interface, whose
+    operators have no script's override (Blender 4.2 to 5.0 read one without the interpreter lock
+    while other threads run Python, and the live paths' threads may run here; see ``beside``).
+    """
+    blender_session.activate(ob)
+    result = operator(**kwargs)
     if result != {"FINISHED"}:
         raise RuntimeError(f"{operator.idname_py()} returned {result}")
 

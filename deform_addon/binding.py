@@ -7,7 +7,6 @@ sentence for the artist, and write nothing to the object before the step that ca
 Writing a stage is ``update``, ending a binding ``reset``; see the package's modules for the rest.
 """
 
-import contextlib
 import threading
 import time
 import uuid
@@ -16,7 +15,7 @@ import weakref
 import bpy
 import numpy as np
 
-from . import cache, enums, mesh_data, relations
+from . import beside, cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
 from .checks import (
     check_can_deform,
@@ -115,9 +114,6 @@ class _BindRequest:
             progress=progress,
             n_handles=self.n_handles,
         )
-        # A Rigid bind leaves B and the Linear result's details for later: computed beside from now on,
-        # they are ready for the stages, the Rotations switch and a drag's first preview.
-        deformer.prepare_stages()
         return deformer
 
     def faces_still_fit(self, ob):
@@ -159,6 +155,9 @@ def _finish_bind(ob, request, deformer, evaluate):
     settings.handle_count = len(settings.handles)
     settings.bind_time = time.perf_counter() - request.started
     remember_space(ob, mesh_data.read_positions(mesh), choose_probes=True)
+    # A Rigid bind leaves B and the Linear result's details for later: computed beside once Blender's
+    # event loop runs again, they are ready for the stages, the Rotations switch and a drag's first preview.
+    beside.start_after(deformer)
     return binding
 
 
@@ -189,8 +188,7 @@ class Preparation:
             # The last one's stages, computed beside after its bind (a Rigid bind's), end first.
             previous = Preparation._last_built() if Preparation._last_built is not None else None
             if previous is not None:
-                with contextlib.suppress(ValueError):  # that binding tells its own failure
-                    previous.wait_for_stages()
+                previous.wait_for_stages_job()
             with parallel.on_one_core():
                 deformer = self.request.build(progress=self._go_on)
             Preparation._last_built = weakref.ref(deformer)

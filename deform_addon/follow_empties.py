@@ -12,7 +12,7 @@ import time
 
 import bpy
 
-from . import cache
+from . import beside, cache
 from .binding import bind, ensure_binding, prepare, preparing, stop_preparing
 from .live_policy import Settling
 from .messages import tell, tell_warnings
@@ -50,8 +50,30 @@ def prepare_followers(scene):
     """Start rebuilding, beside the main thread, the bindings of scene's objects that follow their
     Empties (a file was opened: its first frame or drag then need not bind on the spot).
 
-    What cannot be read for a bind shows in the object's panel (its first frame says it again).
+    In a window they start from the event loop once the file is open (``prepare_after_load``), not
+    inside the handler: nothing of the add-on runs Python beside while the operator that opened
+    the file finishes (see ``beside``). Background Blender starts them at once where a thread may
+    run beside its script (``beside.THREADS_BESIDE_SCRIPTS``); elsewhere its first frame or update
+    binds on the spot. What cannot be read for a bind shows in the object's panel (its first frame
+    says it again).
     """
+    if not bpy.app.background:
+        if not bpy.app.timers.is_registered(prepare_after_load):
+            bpy.app.timers.register(prepare_after_load, first_interval=0.0)
+    elif beside.THREADS_BESIDE_SCRIPTS:
+        _prepare_followers_now(scene)
+
+
+def prepare_after_load():
+    """Timer: start the rebuilds of the open file's followers (``prepare_followers``)."""
+    scene = bpy.context.scene
+    if scene is not None:
+        _prepare_followers_now(scene)
+    return None
+
+
+def _prepare_followers_now(scene):
+    """Start the rebuilds of scene's followers' bindings, and the timer that takes them over in a window."""
     for ob in _followers(scene):
         try:
             prepare(ob)
@@ -141,6 +163,6 @@ def _any_pending(scene):
 
 def stop():
     """Unregister the timers still pending (they must not outlive the add-on)."""
-    for timer in (settle, take_over_prepared):
+    for timer in (settle, take_over_prepared, prepare_after_load):
         if bpy.app.timers.is_registered(timer):
             bpy.app.timers.unregister(timer)

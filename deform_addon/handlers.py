@@ -12,7 +12,7 @@ import logging
 import bpy
 from bpy.app.handlers import persistent
 
-from . import cache, follow_empties, shape_keys, space
+from . import beside, cache, follow_empties, shape_keys, space
 
 log = logging.getLogger(__name__)
 
@@ -106,3 +106,4 @@ def unregister():
         if function in handler_list:
             handler_list.remove(function)
     follow_empties.stop()
+    beside.stop()

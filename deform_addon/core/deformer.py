@@ -20,10 +20,10 @@ Two options go past the course, both off by default (then the method is the cour
   A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of
   ``STAGES_LATER_ABOVE`` free vertices or more returns once the rigid system is built, having
   factored ``A_ff`` once (for the basis), and leaves B, the details and the basis with B's offset
-  for later: computed beside (``Deformer.prepare_stages``, which the add-on calls after every bind)
-  or when first needed (the Linear result and the stages B and B' wait for them). A Linear bind, and
-  a Rigid bind of a smaller mesh (below ``COARSE_ABOVE`` its drags start from the basis with B's
-  offset), computes them before it returns.
+  for later: computed beside (``Deformer.prepare_stages``, which the add-on starts after a bind once
+  Blender's event loop runs again) or when first needed (the Linear result and the stages B and B'
+  wait for them). A Linear bind, and a Rigid bind of a smaller mesh (below ``COARSE_ABOVE`` its
+  drags start from the basis with B's offset), computes them before it returns.
 """
 
 import threading
@@ -34,7 +34,7 @@ from functools import partial
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernels, nogil_solve
+from . import nogil_solve
 from .arap import RigidIterate, RigidRefinement
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
@@ -163,7 +163,6 @@ class Deformer:
         if progress:
             progress(0.0)  # the mesh's matrices are built: a caller may stop the bind here
         self.rebind(handle_ids, progress=progress, n_handles=n_handles)
-        kernels.warm_up_in_background()  # after the bind: beside it, it slowed the bind by more than it saves
 
     # ----------------------------------------------------------------- binding
     def _prepare_mesh(self):
@@ -199,7 +198,7 @@ class Deformer:
         in another thread waits for it.
         """
         with self._lock, self._rigid_lock:
-            self._finish_stages_job()  # it would write the last bind's stages over this one's
+            self.wait_for_stages_job()  # it would write the last bind's stages over this one's
             self._rebind(handle_ids, progress, n_handles)
 
     def _system(self, free_c):
@@ -384,8 +383,9 @@ class Deformer:
         except MemoryError:
             raise ValueError(STAGES_OUT_OF_MEMORY) from None
 
-    def _finish_stages_job(self):
-        """Wait for a job computing stages, whatever it gives (a new bind is about to replace them)."""
+    def wait_for_stages_job(self):
+        """Wait for a job computing the stages beside (``prepare_stages``), if one runs, whatever it gives;
+        start none (a new bind is about to replace them, or is about to need their memory)."""
         job = self._stages_job
         if job is not None:
             job.wait()

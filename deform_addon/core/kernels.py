@@ -88,10 +88,11 @@ _warming_lock = threading.Lock()
 def warm_up_in_background():
     """Load the kernels on a daemon thread, so that the first move need not wait for them.
 
-    A bind calls this when it is done: the artist spends that quarter of a second looking at the
-    bound mesh instead of on the first move.
+    The add-on calls this once a bind is done and Blender's event loop runs again (``beside``): the
+    artist spends that quarter of a second looking at the bound mesh instead of on the first move.
+    Without it, the first move loads them.
     """
-    with _warming_lock:  # a bind beside Blender's main thread and one on it may both get here
+    with _warming_lock:  # callers on two threads may both get here
         if not _compiled and not _warming:
             _warming.append(threading.Thread(target=_kernels, name="detail_deform_warm_up", daemon=True))
             _warming[0].start()

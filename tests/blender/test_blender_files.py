@@ -134,7 +134,17 @@ def saved_follower(tmp_path, glue):
     return path, positions(ob), empty.name
 
 
-def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(empty_scene, tmp_path, glue, monkeypatch):
+@pytest.fixture
+def rebuilt_beside(glue, monkeypatch):
+    """A reopened file's followers rebuilt beside the main thread, as in a window (whose event loop
+    starts them once the file is open) and in background Blender on Python 3.12 and later: here no
+    script calls an operator under a context override meanwhile (``beside``)."""
+    monkeypatch.setattr(glue.beside, "THREADS_BESIDE_SCRIPTS", True)
+
+
+def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(
+    empty_scene, tmp_path, glue, monkeypatch, rebuilt_beside
+):
     """Opening a file starts rebuilding the bindings of the objects that follow their Empties beside
     Blender's main thread: a drag meanwhile leaves the mesh as it was saved (it never binds on the
     spot), the settle timer looks again until the binding is ready and then writes the drag's result,
@@ -178,7 +188,7 @@ def test_a_reopened_file_rebuilds_its_followers_bindings_beside_blender(empty_sc
     assert not np.allclose(dragged, saved, atol=1e-3)
 
 
-def test_update_after_reopening_takes_the_rebuilt_binding_over(empty_scene, tmp_path, glue):
+def test_update_after_reopening_takes_the_rebuilt_binding_over(empty_scene, tmp_path, glue, rebuilt_beside):
     path, saved, _empty_name = saved_follower(tmp_path, glue)
     bpy.ops.wm.open_mainfile(filepath=path)
     ob = bpy.data.objects["Grid"]
@@ -192,7 +202,24 @@ def test_update_after_reopening_takes_the_rebuilt_binding_over(empty_scene, tmp_
     np.testing.assert_array_equal(positions(ob), saved)
 
 
-def test_opening_another_file_cancels_a_rebuild_under_way(empty_scene, tmp_path, glue):
+def test_a_background_script_on_python_3_11_binds_a_reopened_follower_on_the_spot(
+    empty_scene, tmp_path, glue, monkeypatch
+):
+    """Blender 4.2 to 5.0 (Python 3.11) without a window: no rebuild runs beside the script that opened
+    the file (it might call an operator under a context override meanwhile, see ``beside``); its
+    first Update binds on the spot and gives the saved result."""
+    monkeypatch.setattr(glue.beside, "THREADS_BESIDE_SCRIPTS", False)
+    path, saved, _empty_name = saved_follower(tmp_path, glue)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    assert glue.cache.preparation(ob) is None and glue.cache.get(ob) is None
+    activate(ob)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert glue.cache.get(ob) is not None
+    np.testing.assert_array_equal(positions(ob), saved)
+
+
+def test_opening_another_file_cancels_a_rebuild_under_way(empty_scene, tmp_path, glue, rebuilt_beside):
     path, _saved, _empty_name = saved_follower(tmp_path, glue)
     with glue.binding.Preparation._one_at_a_time:
         bpy.ops.wm.open_mainfile(filepath=path)
@@ -233,7 +260,9 @@ def test_live_edit_started_in_a_window_after_reopening_rebuilds_the_binding_besi
         assert glue.cache.preparation(ob) is None and ob.detail_deform.message == ""
 
 
-def test_a_rebuild_nobody_needs_any_more_ends_and_the_panel_stops_saying_so(empty_scene, tmp_path, glue):
+def test_a_rebuild_nobody_needs_any_more_ends_and_the_panel_stops_saying_so(
+    empty_scene, tmp_path, glue, rebuilt_beside
+):
     """Bind pressed while the binding is rebuilt ends the rebuild (no second binding kept, nothing left
     to wait for); so does switching Follow Empties off, and the panel's line goes with it."""
     path, _saved, _empty_name = saved_follower(tmp_path, glue)
@@ -253,7 +282,9 @@ def test_a_rebuild_nobody_needs_any_more_ends_and_the_panel_stops_saying_so(empt
         assert not glue.live_policy.Settling().pending(ob)
 
 
-def test_a_prepared_binding_is_taken_over_without_a_move_and_nothing_is_written(empty_scene, tmp_path, glue):
+def test_a_prepared_binding_is_taken_over_without_a_move_and_nothing_is_written(
+    empty_scene, tmp_path, glue, rebuilt_beside
+):
     """In a window a timer takes each follower's binding over once it is ready, so the panel stops saying
     it is prepared even when nothing moves; the mesh stays exactly as saved."""
     path, saved, _empty_name = saved_follower(tmp_path, glue)
@@ -266,7 +297,7 @@ def test_a_prepared_binding_is_taken_over_without_a_move_and_nothing_is_written(
     np.testing.assert_array_equal(positions(ob), saved)
 
 
-def test_a_rebuild_read_from_faces_changed_since_is_not_taken_over(empty_scene, tmp_path, glue):
+def test_a_rebuild_read_from_faces_changed_since_is_not_taken_over(empty_scene, tmp_path, glue, rebuilt_beside):
     """A live path asks for a binding under rebuild on every tick, and its faces are compared only
     when it is ready (every corner: 17 ms a tick at a million vertices): faces changed meanwhile (here
     by a script) still keep the rebuild from being taken over, and the artist is told."""

@@ -1,5 +1,10 @@
 """Reliability in Blender: transformed and parented objects, faults while bound, messy meshes, files."""
 
+import importlib
+import threading
+import time
+import weakref
+
 import bpy
 import numpy as np
 import pytest
@@ -352,3 +357,42 @@ def test_deleting_a_bound_object_frees_its_factorisation(empty_scene, glue):
     bpy.data.objects.remove(ob)
     bpy.context.view_layer.update()
     assert glue.cache.cached_count() == 0
+
+
+def test_a_scripted_bind_leaves_nothing_running_beside_when_it_returns(empty_scene, glue, monkeypatch):
+    """Blender 4.2 to 5.0 read a script's context override without the interpreter lock while another
+    thread runs Python (a segfault in ``BPY_context_member_get``, seen in the benchmark's binds under
+    ``temp_override``). So a Rigid bind that leaves its stages for later (every bind here, by the
+    lowered thresholds) starts nothing beside: background Blender computes them when first needed,
+    and in a window the event loop starts them once the bind has returned (``beside.start_pending``)."""
+    core_deformer = importlib.import_module(glue.binding.__name__.rsplit(".", 1)[0] + ".core.deformer")
+    ob, empty, vertices = two_handle_grid()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    ob.detail_deform.stage = "SMOOTH"
+    smooth_at_once = positions(ob)
+    ob.detail_deform.stage = "RESULT"
+    monkeypatch.setattr(core_deformer, "COARSE_ABOVE", 0)
+    monkeypatch.setattr(core_deformer, "STAGES_LATER_ABOVE", 0)
+    with bpy.context.temp_override(object=ob, active_object=ob, selected_objects=[ob]):
+        assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    deformer = glue.binding.ensure_binding(ob).deformer
+    time.sleep(0.5)  # a job started beside would have computed this small grid's stages by now
+    assert not deformer.stages_ready()
+    assert not [thread.name for thread in threading.enumerate() if thread.name in WORK_BESIDE]
+    ob.detail_deform.stage = "SMOOTH"  # computed when first needed
+    assert deformer.stages_ready()
+    np.testing.assert_allclose(positions(ob), smooth_at_once, atol=1e-6)
+    # What a window's event loop does after a bind: start the stages beside.
+    ob.detail_deform.stage = "RESULT"
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    deformer = glue.binding.ensure_binding(ob).deformer
+    assert not deformer.stages_ready()
+    glue.beside._pending.append(weakref.ref(deformer))
+    glue.beside.start_pending()
+    deformer.wait_for_stages()
+    assert deformer.stages_ready()
+
+
+#: The names of the threads Detail Deform computes on beside the main thread (its idle pool aside).
+WORK_BESIDE = {"detail_deform_beside", "detail_deform_warm_up", "detail_deform_rigid"}
