@@ -145,8 +145,10 @@ def reopened(case, ticks, folder):
     bpy.ops.wm.save_as_mainfile(filepath=path)
     # As in a window, whose event loop starts the rebuilds once the file is open (the handler starts
     # them here: no operator is called under a context override meanwhile; ``beside``).
-    blender_session.glue("beside").THREADS_BESIDE_SCRIPTS = True
+    beside = blender_session.glue("beside")
+    beside.THREADS_BESIDE_SCRIPTS, as_it_was = True, beside.THREADS_BESIDE_SCRIPTS
     bpy.ops.wm.open_mainfile(filepath=path)
+    beside.THREADS_BESIDE_SCRIPTS = as_it_was
     opened = time.perf_counter()
     ob = bpy.data.objects[name]
     empties = [None if empty is None else bpy.data.objects[empty] for empty in empty_names]

@@ -18,6 +18,7 @@ per thread (``THREADS_BESIDE_SCRIPTS``); in a window, from the event loop once t
 """
 
 import sys
+import threading
 import weakref
 
 import bpy
@@ -33,9 +34,10 @@ _pending = []  # weak references to the deformers whose stages are to be started
 
 
 def start_after(deformer):
-    """Start ``deformer``'s stages left for later, and the compiled loops' load, from the event loop."""
-    if bpy.app.background:
-        return
+    """Start ``deformer``'s stages left for later, and the compiled loops' load, from the event loop
+    (where none runs, they are computed when first needed)."""
+    if bpy.app.background or threading.current_thread() is not threading.main_thread():
+        return  # no timers to run it, or a render's thread (timers are the main thread's)
     _pending.append(weakref.ref(deformer))
     if not bpy.app.timers.is_registered(start_pending):
         bpy.app.timers.register(start_pending, first_interval=0.0)

@@ -191,6 +191,9 @@ class Preparation:
                 previous.wait_for_stages_job()
             with parallel.on_one_core():
                 deformer = self.request.build(progress=self._go_on)
+                # Started here, on this thread beside Blender (a preparation runs only where one may),
+                # so that the next preparation waits for them: one bind's memory at a time.
+                deformer.prepare_stages()
             Preparation._last_built = weakref.ref(deformer)
             return deformer
 

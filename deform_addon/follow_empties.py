@@ -5,7 +5,8 @@ the timeline playing or scrubbed in a window, go through the live policy (``live
 warm steps computed beside Blender while a handle moves, and a timer that writes the full Rigid
 result once they rest. A frame set by a script, a render, a bake and background Blender write the
 full result on the spot. When a file is opened, the followers' bindings are rebuilt beside Blender
-(``prepare_followers``), so the first frame or drag need not bind on the spot.
+(``prepare_followers``), so the first frame or drag need not bind on the spot; background Blender on
+Python 3.11 (Blender 4.2 to 5.0) binds on the spot instead (``beside``).
 """
 
 import time

@@ -1,5 +1,5 @@
 """The persistent handlers: Follow Empties on every change and frame, and the bindings' upkeep (a file
-opened starts rebuilding its followers' bindings beside Blender).
+opened starts rebuilding its followers' bindings beside Blender, where that may run: ``beside``).
 
 Every change and frame also watches each bound mesh object's transform (``space.watch``), with
 Follow Empties on or off, so an Apply or Set Origin after a move that wrote nothing is measured from

@@ -374,12 +374,14 @@ def test_a_scripted_bind_leaves_nothing_running_beside_when_it_returns(empty_sce
     ob.detail_deform.stage = "RESULT"
     monkeypatch.setattr(core_deformer, "COARSE_ABOVE", 0)
     monkeypatch.setattr(core_deformer, "STAGES_LATER_ABOVE", 0)
+    before = set(threading.enumerate())
     with bpy.context.temp_override(object=ob, active_object=ob, selected_objects=[ob]):
         assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    started = [thread.name for thread in set(threading.enumerate()) - before if thread.name in WORK_BESIDE]
     deformer = glue.binding.ensure_binding(ob).deformer
     time.sleep(0.5)  # a job started beside would have computed this small grid's stages by now
     assert not deformer.stages_ready()
-    assert not [thread.name for thread in threading.enumerate() if thread.name in WORK_BESIDE]
+    assert not started
     ob.detail_deform.stage = "SMOOTH"  # computed when first needed
     assert deformer.stages_ready()
     np.testing.assert_allclose(positions(ob), smooth_at_once, atol=1e-6)
