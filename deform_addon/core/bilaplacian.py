@@ -95,8 +95,10 @@ def restrict(matrix, rows, cols):
     offsets = np.concatenate([[0], np.cumsum(lengths)])  # where each picked column starts among the gathered
     at = np.repeat(starts - offsets[:-1], lengths) + np.arange(offsets[-1])  # the gathered entries' places
     new_rows = row_at.take(csc.indices.take(at))
-    kept = new_rows >= 0
-    indptr = np.concatenate([[0], np.cumsum(kept)])[offsets]
-    picked = sp.csc_matrix((csc.data.take(at[kept]), new_rows[kept], indptr), shape=(len(rows), len(cols)))
+    kept = np.flatnonzero(new_rows >= 0)  # the gathered entries in picked rows
+    # Kept entries before each picked column's start; a cumulative sum of the mask would hold the
+    # interpreter lock (135 ms at a million vertices, beside a drag's ticks).
+    indptr = np.searchsorted(kept, offsets)
+    picked = sp.csc_matrix((csc.data.take(at.take(kept)), new_rows.take(kept), indptr), shape=(len(rows), len(cols)))
     picked.sort_indices()
     return picked
