@@ -106,14 +106,13 @@ class CoarseRigid:
             shape=(n_used, 4 * k),
         )
         members_t = members.T.tocsr()
-        each_cluster = sp.identity(k, format="csr")
         right_maps, free_maps, fixed_maps = [], [], []
         for axis in range(3):
             right = sp.csr_matrix((right_terms[axis], neighbours, start), shape=(n_used, n_used))[:n_free]
             right_maps.append(subspace_t @ (right @ owner_matrix))
             ring_covariance = sp.csr_matrix((covariance_terms[axis], neighbours, start), shape=(n_used, n_used))
             covariance = (members_t @ ring_covariance[:n_free]).sorted_indices()  # each sum over j in order
-            free_maps.append(_sandwich(each_cluster, covariance, used_subspace))
+            free_maps.append(covariance @ used_subspace)  # CSR by CSR: U is not transposed for it
             fixed_maps.append(covariance.tocsc()[:, n_free:])
         self._right_map = sp.hstack(right_maps).tocsr()
         # The clusters' covariances, rows a k + c: sum over c's rows of A_a, times U (free) or as it is (fixed).
