@@ -6,8 +6,9 @@ every tick and takes whatever the worker has finished, without waiting for it:
 
 - a *moving* pose is answered by as-rigid-as-possible steps from the last pose's state
   (``Deformer.rigid_steps``, retargeted): one, and more until a newer pose comes, so the artist sees
-  a Rigid result while dragging; on a small mesh, where the full result takes a tick or less, by the
-  full result itself;
+  a Rigid result while dragging; on a small mesh, where the full result takes a tenth of a second
+  or less, by the full result itself, finished even when newer poses come meanwhile (the shown pose
+  then lags a move or two instead of folding behind a twist);
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
   cancels it between two steps;
@@ -34,7 +35,7 @@ from .parallel import on_one_core
 
 #: A moving pose is answered by the full result itself (a twist dragged fast then never folds more
 #: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
-FULL_PER_MOVE_SECONDS = 0.05
+FULL_PER_MOVE_SECONDS = 0.1
 
 
 @dataclass(frozen=True)
@@ -133,10 +134,11 @@ class RigidWorker:
         ``FULL_PER_MOVE_SECONDS``, else warm steps: one, and more until a newer pose is posted (at
         most as many as the full result takes)."""
         if self._step_seconds is not None and self._step_seconds * self._full_steps <= FULL_PER_MOVE_SECONDS:
-            full = self._full(transforms)
-            if full is not None:
-                self._drag = None  # a later warm step starts afresh
-                return RigidResult(transforms, full.positions, final=False)
+            # Not cancelled by a newer pose: where the full result takes longer than the time between
+            # two moves (a slow or busy machine), cancelling it left a single step from the start to
+            # show, which folds behind a twist. Finished, the shown pose lags a move or two instead.
+            self._drag = None  # a later warm step starts afresh
+            return RigidResult(transforms, self._full(transforms, cancellable=False).positions, final=False)
         started = time.perf_counter()
         if self._drag is None:
             self._drag = self._deformer.rigid_steps(transforms)
@@ -148,11 +150,12 @@ class RigidWorker:
             self._drag.step()
         return RigidResult(transforms, self._drag.result(), final=False)
 
-    def _full(self, transforms):
-        """The full Rigid result at ``transforms``, or None if a newer pose arrived on the way."""
+    def _full(self, transforms, cancellable=True):
+        """The full Rigid result at ``transforms``, or None if a newer pose arrived on the way (and
+        ``cancellable``)."""
         steps = self._deformer.rigid_steps(transforms)
         for _ in range(steps.full_steps):
-            if self._newer_posted():
+            if cancellable and self._newer_posted():
                 return None
             steps.step()
         return RigidResult(transforms, steps.result(), final=True)

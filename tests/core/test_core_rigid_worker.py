@@ -59,6 +59,30 @@ def test_a_small_mesh_is_answered_by_the_full_result_while_it_moves(monkeypatch,
     assert np.array_equal(result.positions, deformer.deform(case.pose)) == full_per_move
 
 
+def test_poses_posted_faster_than_the_full_result_still_get_it_while_it_moves(monkeypatch):
+    """On a slow or busy machine the next move comes before the full result of the last: that result
+    is finished all the same (its pose lags), never cut short to a single step that folds a twist."""
+    monkeypatch.setattr(rigid_worker, "FULL_PER_MOVE_SECONDS", 60.0)
+    case = tube_scene("twisted 180", "twist", 180, radius=0.5, length=4.0, around=24)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    worker = RigidWorker(deformer)
+    worker.post(case.transforms(0.02))  # times a warm step: the later moves get the full result
+    assert worker.wait(timeout=60)
+    worker.take()
+    shown = []
+    for k in range(2, 41):  # a move every millisecond, far faster than the full result comes
+        worker.post(case.transforms(k / 40))
+        result = worker.take()
+        if result is not None:
+            shown.append(result)
+        worker.wait(timeout=0.001)
+    assert worker.wait(timeout=60)
+    shown.append(worker.take())
+    assert len(shown) >= 2 and np.array_equal(shown[-1].transforms, case.pose)
+    for result in shown:
+        np.testing.assert_array_equal(result.positions, deformer.deform(result.transforms))
+
+
 def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come(monkeypatch):
     """The Linear preview needs the stages a large mesh's Rigid bind leaves for later: the worker does
     not wait for them, it starts them and answers with the rigid steps."""
