@@ -37,7 +37,7 @@ from . import kernels
 from .bilaplacian import restrict
 from .coarse import CoarseRigid
 from .normals import VertexNormals
-from .parallel import Beside, piece_bounds, run_together
+from .parallel import Beside, in_pieces, piece_bounds, run_together
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
@@ -161,8 +161,18 @@ class RigidRefinement:
         normals = self._normals(p)
         rotations, fitted = np.empty((3, 3, n)), np.empty((4, n))
         inputs = (p, *self._energy.ring, self._energy.covariance_terms, self._normal_term, normals, start, steps)
-        _in_pieces(compiled.fit, self._pieces, inputs, (rotations, fitted))
+        in_pieces(compiled.fit, self._pieces, inputs, (rotations, fitted))
         return rotations, fitted
+
+    def _rotation_matrices(self, quaternions):
+        """Return the ``(3, 3, n)`` rotation matrices of ``(4, n)`` unit quaternions of every vertex
+        used (``rotations.rotation_matrices``), compiled in pieces where numba is."""
+        compiled = kernels.rigid_fit()
+        if compiled is None:
+            return rotation_matrices(quaternions)
+        rotations = np.empty((3, 3, quaternions.shape[1]))
+        in_pieces(compiled.rotations, self._pieces, (np.ascontiguousarray(quaternions),), (rotations,))
+        return rotations
 
     def _fit_rotations_numpy(self, p, quaternions):
         """``_fit_rotations`` in numpy (the reference, and where numba is missing)."""
@@ -182,7 +192,7 @@ class RigidRefinement:
             return self._energy.right_side_numpy(self._right_terms, rotations, n_free) - fixed_part
         right = np.empty((n_free, 3))
         inputs = (rotations, *self._energy.ring, self._right_terms, fixed_part)
-        _in_pieces(compiled.right_side, self._free_pieces, inputs, (right,))
+        in_pieces(compiled.right_side, self._free_pieces, inputs, (right,))
         return right
 
 
@@ -219,7 +229,7 @@ class RigidIterate:
         """Take one step: fit the rotations (or take the given or turned ones), then solve."""
         system = self._system
         if self.steps == 0 and self._impose_first:
-            rotations = rotation_matrices(self._quaternions)
+            rotations = system._rotation_matrices(self._quaternions)
         else:
             rotations, self._quaternions = system._fit_rotations(self._positions, self._quaternions)
         self._positions[:, : self._n_free] = system.factor.solve(system._right_side(rotations, self._fixed_part)).T
@@ -402,11 +412,6 @@ def _fixed_in_reach(triangles, free, fixed, n):
     for _ in range(2):
         reached[triangles[reached[triangles].any(axis=1)]] = True
     return np.flatnonzero(reached[fixed])
-
-
-def _in_pieces(kernel, bounds, inputs, outputs):
-    """Run ``kernel(*inputs, first, stop, *outputs)`` for the pieces between the ``(p + 1,)`` bounds together."""
-    run_together([partial(kernel, *inputs, a, b, *outputs) for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
 
 
 class _ThreadedNormals:

@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import kernels, nogil_solve
+from .parallel import in_pieces, piece_bounds
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 from .solver import BACKENDS, SparseCholesky
 
@@ -121,6 +122,9 @@ class CoarseRigid:
         self.n_free = n_free
         self.n_handles = n_handles
         self._near_handle = _handle_weights(rest_free, rest_t[:, n_free:].T, fixed_handle, spacing)
+        self._near_entry = np.full(n_free, -1, dtype=np.int64)  # each free vertex's near-handle term, or -1
+        self._near_entry[self._near_handle[0]] = np.arange(len(self._near_handle[0]))
+        self._pieces = piece_bounds(n_free, most=2)
 
     def cluster_weights(self, vertex_weights):
         """Return ``(H, k)``: ``(H, n_f)`` weights of the free vertices averaged over each cluster."""
@@ -136,13 +140,21 @@ class CoarseRigid:
         """
         weighed = cluster_quaternions[:, self._near.indices]  # (4, pairs)
         signed = weighed * _hemisphere_signs(weighed, cluster_quaternions[:, self._near_owner])
-        blended = self._pair_weights @ signed.T  # (n_f, 4)
         rows, handles, weights = self._near_handle
         handle = handle_quaternions[:, handles]
         signs = _hemisphere_signs(handle, cluster_quaternions[:, self.labels[rows]])
-        blended[rows] += (weights * signs * handle).T
-        blended /= np.sqrt(np.einsum("na,na->n", blended, blended))[:, None]
-        return blended.T
+        near_terms = weights * signs * handle  # (4, e)
+        compiled = kernels.rigid_fit()
+        if compiled is None:
+            blended = self._pair_weights @ signed.T  # (n_f, 4)
+            blended[rows] += near_terms.T
+            blended /= np.sqrt(np.einsum("na,na->n", blended, blended))[:, None]
+            return blended.T
+        weights = self._pair_weights
+        inputs = (signed, weights.indptr, weights.indices, weights.data, self._near_entry, near_terms)
+        blended = np.empty((4, self.n_free))
+        in_pieces(compiled.blend, self._pieces, inputs, (blended,))
+        return blended
 
 
 class CoarseIterate:
@@ -188,13 +200,14 @@ class CoarseIterate:
         self._impose = False
         rotations = np.concatenate([rotation_matrices(self.quaternions), self._handle_rotations], axis=2)
         by_column = rotations.transpose(1, 2, 0).reshape(-1, 3)  # row b (k + H) + c, column a: R_c[a, b]
-        self._positions = coarse.factor.solve(coarse._right_map @ by_column - self._fixed_part)
+        self._positions = coarse.factor.solve(_times(coarse._right_map, by_column) - self._fixed_part)
         self.steps += 1
 
     def _fit(self):
         """Return the ``(4, k)`` quaternions of the rotations best fitting the clusters' covariances."""
         k = self._coarse.n_clusters
-        stacked = self._coarse._covariance_free @ self._positions + self._fixed_covariance  # row a k + c, column b
+        # row a k + c, column b
+        stacked = _times(self._coarse._covariance_free, self._positions) + self._fixed_covariance
         covariance = np.ascontiguousarray(stacked.reshape(3, k, 3).transpose(0, 2, 1))
         return fit_quaternions(covariance, self.quaternions, POWER_STEPS)
 
@@ -215,6 +228,16 @@ def _sandwich(left, middle, right):
         right.indptr, right.indices, right.data, out,
     )  # fmt: skip
     return sp.csr_matrix(out)
+
+
+def _times(matrix, dense):
+    """Return ``matrix @ dense`` for a CSR ``(p, m)`` matrix and an ``(m, 3)`` array (compiled where numba is)."""
+    compiled = kernels.rigid_fit()
+    if compiled is None:
+        return matrix @ dense
+    out = np.empty((matrix.shape[0], 3))
+    compiled.times_three(matrix.indptr, matrix.indices, matrix.data, np.ascontiguousarray(dense), out)
+    return out
 
 
 def _hemisphere_signs(quaternions, references):

@@ -39,6 +39,9 @@ class RigidKernels(NamedTuple):
     right_side: Callable
     ring_terms: Callable
     sandwich: Callable
+    blend: Callable
+    rotations: Callable
+    times_three: Callable
 
 
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
@@ -122,6 +125,9 @@ def _build():
             "right_side": jit(_rigid_right_side_range),
             "ring_terms": jit(_ring_terms),
             "sandwich": jit(_sandwich),
+            "blend": jit(_blend_quaternions_range),
+            "rotations": jit(_rotation_matrices_range),
+            "times_three": jit(_csr_times_three),
         }
         _try_decode(compiled["decode"])
         _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
@@ -167,7 +173,13 @@ def _try_rigid_fit(rigid):
     product = np.zeros((3, 3))
     rigid.sandwich(ring_start, ring_vertex, terms[0], ring_start, ring_vertex, terms[1], ring_start, ring_vertex,
                    terms[2], product)  # fmt: skip
-    results = (unit_normals, rotations, right_side, covariance_terms, right_terms, product)
+    blended = np.zeros((4, 3))
+    rigid.blend(quaternions, ring_start, ring_vertex, np.ones(9), np.array([0, -1, -1]), start, 0, 3, blended)
+    turned = np.zeros((3, 3, 3))
+    rigid.rotations(blended, 0, 3, turned)
+    times = np.zeros((3, 3))
+    rigid.times_three(ring_start, ring_vertex, terms[0], np.ascontiguousarray(positions.T), times)
+    results = (unit_normals, rotations, right_side, covariance_terms, right_terms, product, blended, turned, times)
     if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
 
@@ -323,6 +335,63 @@ def _sandwich(left_start, left_column, left_value, middle_start, middle_column, 
             column = touched[c]
             row[column] = 0.0
             seen[column] = False
+
+
+def _blend_quaternions_range(signed, pair_start, pair, pair_weight, near_entry, near_terms, first, stop, out):
+    """Write the unit quaternion of ``sum_p w_p signed[:, pair_p] (+ near_terms[:, e])`` into ``out[:, i]``
+    for i in ``first..stop - 1`` (``coarse.CoarseRigid.vertex_quaternions``).
+
+    signed: ``(4, e_p)`` the pairs' quaternions, each on its vertex's cluster's hemisphere; pair_start,
+    pair, pair_weight: CSR ``(n_f, e_p)``, the weights of each vertex's pairs; near_entry: ``(n_f,)``
+    the vertex's column of ``near_terms`` ``(4, e_h)`` (its handle's quaternion weighed), or -1 for
+    none; out: ``(4, n_f)``. The pairs are summed in their order, as scipy's product does.
+    """
+    for i in range(first, stop):
+        w = x = y = z = 0.0
+        for p in range(pair_start[i], pair_start[i + 1]):
+            weight, c = pair_weight[p], pair[p]
+            w += weight * signed[0, c]
+            x += weight * signed[1, c]
+            y += weight * signed[2, c]
+            z += weight * signed[3, c]
+        e = near_entry[i]
+        if e >= 0:
+            w += near_terms[0, e]
+            x += near_terms[1, e]
+            y += near_terms[2, e]
+            z += near_terms[3, e]
+        norm = np.sqrt(w * w + x * x + y * y + z * z)
+        out[0, i], out[1, i], out[2, i], out[3, i] = w / norm, x / norm, y / norm, z / norm
+
+
+def _csr_times_three(start, column, value, dense, out):
+    """Write ``M @ dense`` into out, ``(p, 3)``, for a CSR M ``(p, m)`` given by its arrays and a
+    C-ordered ``(m, 3)`` dense: scipy's product with the same sums in the same order (the coarse
+    steps' products, a few thousand rows, where scipy's loop over any number of columns is slower)."""
+    for i in range(len(start) - 1):
+        a = b = c = 0.0
+        for p in range(start[i], start[i + 1]):
+            v, j = value[p], column[p]
+            a += v * dense[j, 0]
+            b += v * dense[j, 1]
+            c += v * dense[j, 2]
+        out[i, 0], out[i, 1], out[i, 2] = a, b, c
+
+
+def _rotation_matrices_range(q, first, stop, out):
+    """Write the rotation matrices of the ``(4, n)`` unit quaternions (w, x, y, z) ``first..stop - 1``
+    into ``out[:, :, i]``, ``(3, 3, n)`` (``rotations.rotation_matrices``, with its operations)."""
+    for i in range(first, stop):
+        w, x, y, z = q[0, i], q[1, i], q[2, i], q[3, i]
+        out[0, 0, i] = 1 - 2 * (y * y + z * z)
+        out[0, 1, i] = 2 * (x * y - w * z)
+        out[0, 2, i] = 2 * (x * z + w * y)
+        out[1, 0, i] = 2 * (x * y + w * z)
+        out[1, 1, i] = 1 - 2 * (x * x + z * z)
+        out[1, 2, i] = 2 * (y * z - w * x)
+        out[2, 0, i] = 2 * (x * z - w * y)
+        out[2, 1, i] = 2 * (y * z + w * x)
+        out[2, 2, i] = 1 - 2 * (x * x + y * y)
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,

@@ -8,6 +8,7 @@ import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from functools import partial
 
 import numpy as np
 
@@ -104,3 +105,9 @@ class Beside:
         if error is not None:
             raise error
         return value
+
+
+def in_pieces(kernel, bounds, inputs, outputs):
+    """Run ``kernel(*inputs, first, stop, *outputs)`` for the pieces between the ``(p + 1,)`` bounds
+    together (``run_together``): a compiled loop over ``range(first, stop)`` that releases the lock."""
+    run_together([partial(kernel, *inputs, a, b, *outputs) for a, b in zip(bounds[:-1], bounds[1:], strict=True)])

@@ -117,3 +117,24 @@ def test_the_compiled_coarse_products_are_scipys_to_the_last_bit(coarse_path, mo
         np.testing.assert_array_equal(ours.toarray(), theirs.toarray())
     rest = np.random.default_rng(3).standard_normal((compiled.factor.size, 3))
     np.testing.assert_array_equal(compiled.factor.solve(rest), with_scipy.factor.solve(rest))
+
+
+def test_the_compiled_coarse_steps_give_numpys_rigid_result(coarse_path, monkeypatch):
+    """The blend of the clusters' rotations to the vertices, their matrices and the coarse steps'
+    products, compiled or in numpy: the same Rigid result, to the rounding of a sum's order."""
+    case = SCENES["camel head (course), snout pulled"]
+    compiled = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    coarse = coarse_of(compiled)
+    rng = np.random.default_rng(5)
+    clusters = rng.standard_normal((4, coarse.n_clusters))
+    clusters /= np.linalg.norm(clusters, axis=0)
+    handles = rng.standard_normal((4, compiled.n_handles))
+    handles /= np.linalg.norm(handles, axis=0)
+    blended = coarse.vertex_quaternions(clusters, handles)
+    ours = compiled.deform(case.pose)
+    monkeypatch.setattr(kernels, "_compiled", [{}])
+    np.testing.assert_allclose(coarse.vertex_quaternions(clusters, handles), blended, rtol=0, atol=1e-15)
+    with_numpy = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid").deform(case.pose)
+    diagonal = np.linalg.norm(np.ptp(case.vertices, axis=0))
+    assert np.abs(ours - with_numpy).max() < 1e-10 * diagonal
+    assert not np.allclose(ours, case.vertices, atol=1e-3 * diagonal)  # the pose moved the mesh
