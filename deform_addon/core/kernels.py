@@ -116,8 +116,9 @@ def _build():
             function.__qualname__ = f"{function.__name__}_{zlib.crc32(__name__.encode()):08x}"
             return numba.njit(nogil=True, cache=True)(function)
 
-        global _face_normals, _unit_normal  # compiled before the kernels that call them are
+        global _face_normals, _unit_normal, _rotation_matrix  # compiled before the kernels that call them are
         _face_normals, _unit_normal = jit(_face_normals_loop), jit(_unit_normal_sum)
+        _rotation_matrix = jit(_rotation_matrix_of)
         compiled = {
             "decode": jit(_decode_block),
             "normals": jit(_normals_block),
@@ -232,15 +233,7 @@ def _fit_rotations_range(positions_t, ring_start, ring_vertex, covariance_terms,
             length = np.sqrt(w * w + x * x + y * y + z * z)
             w, x, y, z = w / length, x / length, y / length, z / length
         quaternions[0, i], quaternions[1, i], quaternions[2, i], quaternions[3, i] = w, x, y, z
-        rotations[0, 0, i] = 1 - 2 * (y * y + z * z)
-        rotations[0, 1, i] = 2 * (x * y - w * z)
-        rotations[0, 2, i] = 2 * (x * z + w * y)
-        rotations[1, 0, i] = 2 * (x * y + w * z)
-        rotations[1, 1, i] = 1 - 2 * (x * x + z * z)
-        rotations[1, 2, i] = 2 * (y * z - w * x)
-        rotations[2, 0, i] = 2 * (x * z - w * y)
-        rotations[2, 1, i] = 2 * (y * z + w * x)
-        rotations[2, 2, i] = 1 - 2 * (x * x + y * y)
+        _rotation_matrix(w, x, y, z, i, rotations)
 
 
 def _rigid_right_side_range(rotations, ring_start, ring_vertex, right_terms, fixed_part, first, stop, out):
@@ -382,16 +375,20 @@ def _rotation_matrices_range(q, first, stop, out):
     """Write the rotation matrices of the ``(4, n)`` unit quaternions (w, x, y, z) ``first..stop - 1``
     into ``out[:, :, i]``, ``(3, 3, n)`` (``rotations.rotation_matrices``, with its operations)."""
     for i in range(first, stop):
-        w, x, y, z = q[0, i], q[1, i], q[2, i], q[3, i]
-        out[0, 0, i] = 1 - 2 * (y * y + z * z)
-        out[0, 1, i] = 2 * (x * y - w * z)
-        out[0, 2, i] = 2 * (x * z + w * y)
-        out[1, 0, i] = 2 * (x * y + w * z)
-        out[1, 1, i] = 1 - 2 * (x * x + z * z)
-        out[1, 2, i] = 2 * (y * z - w * x)
-        out[2, 0, i] = 2 * (x * z - w * y)
-        out[2, 1, i] = 2 * (y * z + w * x)
-        out[2, 2, i] = 1 - 2 * (x * x + y * y)
+        _rotation_matrix(q[0, i], q[1, i], q[2, i], q[3, i], i, out)
+
+
+def _rotation_matrix_of(w, x, y, z, i, out):
+    """Write the rotation matrix of the unit quaternion (w, x, y, z) into ``out[:, :, i]``, ``(3, 3, n)``."""
+    out[0, 0, i] = 1 - 2 * (y * y + z * z)
+    out[0, 1, i] = 2 * (x * y - w * z)
+    out[0, 2, i] = 2 * (x * z + w * y)
+    out[1, 0, i] = 2 * (x * y + w * z)
+    out[1, 1, i] = 1 - 2 * (x * x + z * z)
+    out[1, 2, i] = 2 * (y * z - w * x)
+    out[2, 0, i] = 2 * (x * z - w * y)
+    out[2, 1, i] = 2 * (y * z + w * x)
+    out[2, 2, i] = 1 - 2 * (x * x + y * y)
 
 
 def _decode_block(positions_t, corner_a, corner_b, corner_c, face_start, faces, face_weights, first_column, end,
@@ -486,3 +483,4 @@ def _normals_block(positions_t, corner_a, corner_b, corner_c, face_start, faces,
 # What the kernels call: these plain functions, until ``_build`` puts their compiled versions here.
 _face_normals = _face_normals_loop
 _unit_normal = _unit_normal_sum
+_rotation_matrix = _rotation_matrix_of
