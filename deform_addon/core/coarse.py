@@ -151,6 +151,7 @@ class CoarseRigid:
             blended /= np.sqrt(np.einsum("na,na->n", blended, blended))[:, None]
             return blended.T
         weights = self._pair_weights
+        signed, near_terms = np.ascontiguousarray(signed), np.ascontiguousarray(near_terms)  # the warm-up's layout
         inputs = (signed, weights.indptr, weights.indices, weights.data, self._near_entry, near_terms)
         blended = np.empty((4, self.n_free))
         in_pieces(compiled.blend, self._pieces, inputs, (blended,))

@@ -123,3 +123,26 @@ def test_the_compiled_ring_terms_are_the_numpy_terms_to_the_last_bit(name, monke
     for terms in ("covariance_terms", "right_terms"):
         np.testing.assert_array_equal(getattr(compiled, terms), getattr(with_numpy, terms))
     assert np.abs(compiled.covariance_terms).max() > 0
+
+
+def test_the_warm_up_compiles_every_loop_a_bind_a_move_and_a_drag_use(monkeypatch):
+    """numba compiles a loop again for each new layout of its arrays, holding the interpreter lock for
+    a while: a layout the warm-up (``kernels._build``) did not see would stall an artist's first
+    drag. A coarse-path bind, its moves and a drag add no compiled version to the warm-up's."""
+    from deform_addon.core import deformer as deformer_module
+
+    monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)
+    monkeypatch.setattr(kernels, "_compiled", [kernels._build()])  # fresh: only the warm-up's versions
+    compiled = kernels._compiled[0]
+    warmed = {name: len(kernel.signatures) for name, kernel in compiled.items()}
+    vertices, triangles, ids, transforms = survey("plane")
+    size = default_detail_size(vertices, triangles)
+    deformer = Deformer(vertices, triangles, ids, detail_size=size, rotations="rigid")
+    deformer.deform(transforms)
+    deformer.deform(transforms, np.empty((len(vertices), 3), dtype=np.float32), rotations="linear")
+    deformer.stage("smooth_deformed", transforms)
+    drag = deformer.rigid_steps(transforms)
+    for _ in range(2):
+        drag.step()
+        drag.retarget(transforms * 1.01)
+    assert {name: len(kernel.signatures) for name, kernel in compiled.items()} == warmed
