@@ -68,7 +68,8 @@ def drag(case, ticks):
         item.vertex_group, item.empty = f"handle {h}", empties[h]
     measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
     binding = ensure_binding(ob)
-    binding.deformer.prepare_stages()  # as Blender's event loop does once the bind has returned (``beside``)
+    # as Blender's event loop does once the bind has returned (``beside``)
+    binding.deformer.prepare_stages(only_lock_free=True)
     session = live_edit.LiveSession(ob)
     now = [0.0]
     session.clock = lambda: now[0]

@@ -11,6 +11,9 @@ crashes (a segfault in ``BPY_context_member_get``, seen in the benchmark's scrip
 work is queued here and a timer starts it once control is back in the event loop: after the
 operator, the handler or the script that bound has returned.
 
+Where the stages' factorisation cannot release the interpreter lock (cvxopt's Windows wheel), they
+too wait until first needed: beside, they would stop Blender for all of it.
+
 Background Blender runs no timers: there the stages are computed when first needed (the Smooth stage,
 Linear rotations) and the compiled loops load on the first move, on the main thread. A file's
 bindings are rebuilt beside a background Blender's script only where Python keeps its thread state
@@ -48,7 +51,7 @@ def start_pending():
     while _pending:
         deformer = _pending.pop(0)()
         if deformer is not None:
-            deformer.prepare_stages()
+            deformer.prepare_stages(only_lock_free=True)
     kernels.warm_up_in_background()
     return None
 

@@ -193,7 +193,7 @@ class Preparation:
                 deformer = self.request.build(progress=self._go_on)
                 # Started here, on this thread beside Blender (a preparation runs only where one may),
                 # so that the next preparation waits for them: one bind's memory at a time.
-                deformer.prepare_stages()
+                deformer.prepare_stages(only_lock_free=True)
             Preparation._last_built = weakref.ref(deformer)
             return deformer
 

@@ -62,10 +62,19 @@ RIGID_ITERATIONS = 8
 RIGID_SMOOTHNESS = 0.1
 
 #: The solver of a factor of the rigid steps' own where cvxopt's solves hold the interpreter lock (its
-#: Windows wheel): cholespy's solve of three columns is faster than cvxopt's column by column there
-#: (see the benchmarks), its factor slower and, for Smooth ARAP's system, as large again as the
-#: bind's. Elsewhere cvxopt's (``nogil_solve``) is used: cholespy's factor and solves hold the lock.
+#: Windows wheel), below ``LOCK_FREE_SOLVES_ABOVE`` free vertices: cholespy's solve of three columns
+#: is faster than cvxopt's column by column there (see the benchmarks), its factor slower and, for
+#: Smooth ARAP's system, as large again as the bind's. Elsewhere cvxopt's (``nogil_solve``) is used:
+#: cholespy's factor and solves hold the lock.
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
+
+#: There, from this many free vertices on, the rigid steps' factor is SuperLU's (``solver``) instead,
+#: whose factorisation and solves release the lock: a drag's solves no longer stop Blender's main
+#: thread (cholespy's held it 50 to 80 ms a solve at 160k vertices, and about a quarter of a second at
+#: a million). It is slower: for a million-vertex grid's cotangent system on the benchmark's Linux
+#: machine, 18 s to factor instead of 3 s and 0.44 s a solve instead of 0.25 s (at 160k, 1.1 s and
+#: 42 to 56 ms instead of 0.24 s and 33 to 36 ms).
+LOCK_FREE_SOLVES_ABOVE = 100_000
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
 #: their system (Smooth ARAP's has its pattern: below ``COARSE_ABOVE``, with a rigid smoothness above
@@ -356,14 +365,20 @@ class Deformer:
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
 
-    def prepare_stages(self):
+    def prepare_stages(self, *, only_lock_free=False):
         """Start computing B, the details and the basis with B's offset beside, where a Rigid bind left
         them for later and nothing computes them yet; return at once (see ``_build_stages``).
 
         Without it they are computed when first needed (``wait_for_stages``): a script that only asks
         for the Rigid result never computes them. The job's thread is not a daemon: a process ending
         while it runs waits for it, so that no factorisation runs on while Python and Blender shut down.
+        only_lock_free: start them only where their factorisation releases the interpreter lock
+        (``nogil_solve``). Where it cannot (cvxopt's Windows wheel), a job beside would stop the
+        caller's thread for the whole factorisation (11.5 s at a million vertices, with that path
+        forced on the benchmark's machine): they wait until first needed there.
         """
+        if only_lock_free and not nogil_solve.available():
+            return
         with self._stages_lock:
             if self._stages_left is not None:
                 self._stages_job = Beside(partial(self._build_stages, *self._stages_left), daemon=False)
@@ -604,7 +619,10 @@ class Deformer:
             except ValueError:
                 pass  # factored anew below, with the fallback
             reusable.release()
-        backend = None if nogil_solve.available() else SOLVE_HEAVY_BACKEND  # cvxopt's solves release the lock
+        if nogil_solve.available():  # cvxopt's factor, whose solves release the lock
+            backend = None
+        else:
+            backend = "superlu" if matrix.shape[0] >= LOCK_FREE_SOLVES_ABOVE else SOLVE_HEAVY_BACKEND
         return _factor_with_fallback(matrix, self.warnings if warnings is None else warnings, backend=backend)
 
     def rigid_steps(self, transforms):

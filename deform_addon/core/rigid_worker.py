@@ -16,13 +16,15 @@ every tick and takes whatever the worker has finished, without waiting for it:
   finishes before its rigid steps: the mesh follows the hand at once, and the caller's thread never
   computes a move itself (a Linear move of a 1M-vertex mesh takes about a tenth of a second). Right
   after a Rigid bind, while the Linear result's stages are still to be computed
-  (``Deformer.prepare_stages``), the rigid steps answer first instead of waiting for them.
+  (``Deformer.prepare_stages``, started here where that releases the interpreter lock), the rigid
+  steps answer first instead of waiting for them.
 
 The work runs on a thread of its own, started when a pose is posted and ended when nothing is left
 to do, on one core (its passes do not split over the cores as a move's do). The core's compiled
-loops release the interpreter lock, and so do the solves of cvxopt's factors (``nogil_solve``);
-cholespy's, which the rigid steps use only where cvxopt's cannot release it (its Windows wheel), do
-not, so there the caller's thread can still wait for up to one of those at a time.
+loops release the interpreter lock, and so do the solves of cvxopt's factors (``nogil_solve``) and,
+where those cannot release it (cvxopt's Windows wheel), of SuperLU's, which a large mesh's rigid
+steps take there (``deformer.LOCK_FREE_SOLVES_ABOVE``). Below that size they take cholespy's, whose
+solves hold the lock: the caller's thread can then wait for up to one of those at a time.
 """
 
 import threading
@@ -110,7 +112,7 @@ class RigidWorker:
                     if linear_first and self._deformer.stages_ready():
                         self._publish(self._linear(transforms))
                     elif linear_first:  # its stages are not in yet: the rigid steps answer first
-                        self._deformer.prepare_stages()
+                        self._deformer.prepare_stages(only_lock_free=True)
                     result = self._full(transforms) if final else self._step(transforms)
             except Exception as error:  # a live path must never lose its worker to one bad pose
                 self.error = error

@@ -2,11 +2,15 @@
 
 Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (``benchmarks/bench_solvers.py``):
 ``cvxopt.cholmod`` (supernodal, the faster factor of the two) where its wheel loads, and ``cholespy``
-otherwise (its wheels cover older macOS releases than cvxopt's).
+otherwise (its wheels cover older macOS releases than cvxopt's). A third, ``superlu`` (scipy's LU,
+pivoting on the diagonal alone, which a positive definite matrix allows), is slower to factor and to
+solve, but releases the interpreter lock in both: the rigid steps of a large mesh take it where
+cvxopt's solves cannot release it (its Windows wheel) and cholespy's hold it.
 """
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from . import nogil_solve
 
@@ -23,9 +27,10 @@ try:
 except ImportError:  # pragma: no cover
     CholeskySolverD = None
 
-#: The available backends, fastest first.
-BACKENDS = tuple(
-    name for name, present in (("cvxopt", _cvxopt_cholmod), ("cholespy", CholeskySolverD)) if present is not None
+#: The available backends, fastest first (scipy's SuperLU is always there).
+BACKENDS = (
+    *(name for name, present in (("cvxopt", _cvxopt_cholmod), ("cholespy", CholeskySolverD)) if present is not None),
+    "superlu",
 )
 
 NOT_POSITIVE_DEFINITE = (
@@ -50,8 +55,6 @@ class SparseCholesky:
     """
 
     def __init__(self, matrix, backend=None, *, lower=False, diagonal=None):
-        if not BACKENDS:
-            raise ValueError("No sparse Cholesky solver is installed (cvxopt or cholespy is needed).")
         self.backend = backend or BACKENDS[0]
         if self.backend not in BACKENDS:
             raise ValueError(f"The solver {self.backend!r} is not installed; choose one of {', '.join(BACKENDS)}.")
@@ -68,7 +71,7 @@ class SparseCholesky:
             if self.backend == "cvxopt":
                 self._triplets, self._factor = _cvxopt_factor(lower_part)
             else:
-                self._factor = _cholespy_factor(lower_part)
+                self._factor = _FACTORS[self.backend](lower_part)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
         finally:
@@ -104,7 +107,7 @@ class SparseCholesky:
             elif self.backend == "cvxopt":  # pragma: no cover - cvxopt dropped stored zeros: start again
                 self._triplets, self._factor = _cvxopt_factor(self._lower)
             else:
-                self._factor = _cholespy_factor(self._lower)
+                self._factor = _FACTORS[self.backend](self._lower)
         except (ArithmeticError, ValueError):
             raise ValueError(NOT_POSITIVE_DEFINITE) from None
 
@@ -172,6 +175,8 @@ class SparseCholesky:
             x = _cvxopt_matrix(np.asfortranarray(b.reshape(self.size, -1)))
             _cvxopt_cholmod.solve(self._factor, x)
             return np.array(x).reshape(b.shape)
+        if self.backend == "superlu":
+            return self._factor.solve(b)
         b = np.ascontiguousarray(b)
         x = np.empty_like(b)
         self._factor.solve(b, x)
@@ -212,6 +217,24 @@ def _cholespy_factor(lower):
     return CholeskySolverD(
         lower.shape[0], lower.indptr.astype(np.int32), lower.indices.astype(np.int32), lower.data, MatrixType.CSC
     )
+
+
+def _superlu_factor(lower):
+    """Return scipy's SuperLU factor of the symmetric matrix whose lower triangle is ``lower`` (sorted
+    CSC), ordered symmetrically and pivoting on the diagonal; raise ``ArithmeticError`` if it is not
+    positive definite (a pivot off the diagonal, or one not above zero)."""
+    matrix = (lower + sp.tril(lower, -1, format="csc").T).tocsc()
+    try:
+        factor = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError as error:  # "Factor is exactly singular"
+        raise ArithmeticError(NOT_POSITIVE_DEFINITE) from error
+    if not np.array_equal(factor.perm_r, factor.perm_c) or not (factor.U.diagonal() > 0).all():
+        raise ArithmeticError(NOT_POSITIVE_DEFINITE)
+    return factor
+
+
+#: The factorisations other than cvxopt's (which keeps its triplets), by backend.
+_FACTORS = {"cholespy": _cholespy_factor, "superlu": _superlu_factor}
 
 
 def _cvxopt_triplets(matrix):

@@ -119,7 +119,7 @@ def test_every_solver_backend_gives_the_same_solution(bar):
     b = np.random.default_rng(1).normal(size=(len(free), 3))
     reference = spla.spsolve(A_ff.tocsc(), b)
     solutions = {backend: SparseCholesky(A_ff, backend=backend).solve(b) for backend in BACKENDS}
-    assert set(solutions) == {"cvxopt", "cholespy"}  # both are pinned in every requirements file
+    assert set(solutions) == {"cvxopt", "cholespy", "superlu"}  # both CHOLMODs are pinned in every requirements file
     for backend, x in solutions.items():
         np.testing.assert_allclose(A_ff @ x, b, atol=1e-6 * np.abs(b).max(), err_msg=backend)
         np.testing.assert_allclose(x, reference, rtol=0, atol=1e-9 * np.abs(reference).max(), err_msg=backend)
@@ -177,7 +177,8 @@ def test_a_factor_made_with_a_diagonal_goes_back_to_its_matrix_exactly(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_indefinite_system_is_one_sentence_from_every_backend(backend):
-    """cvxopt raises ArithmeticError and cholespy ValueError; both become the same ValueError."""
+    """cvxopt raises ArithmeticError, cholespy ValueError, and SuperLU's pivots are checked: all become
+    the same ValueError."""
     with pytest.raises(ValueError, match="not positive definite"):
         SparseCholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), backend=backend)
 

@@ -1,10 +1,12 @@
 """The rigid steps of a large mesh refactor the bind's factor instead of keeping a second one."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from helpers_threads import longest_wait_beside
 
 from benchmarks.cases import tube_scene
 from deform_addon.core import Deformer
@@ -55,6 +57,46 @@ def test_where_solves_hold_the_lock_the_rigid_steps_keep_cholespys_faster_solves
     monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
     assert deformer._rigid_system("rest").factor.backend == deformer_module.SOLVE_HEAVY_BACKEND
+
+
+def test_where_solves_hold_the_lock_a_large_meshs_rigid_steps_take_superlu_which_releases_it(monkeypatch):
+    """Without the lock-free solve (cvxopt's Windows wheel), a large mesh's rigid steps solve with
+    SuperLU: the same Rigid result, and a drag's solves on the worker thread leave the main thread
+    running, where cholespy's held it for each solve."""
+    case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=48)
+    reference = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
+    monkeypatch.setattr(deformer_module, "LOCK_FREE_SOLVES_ABOVE", 0)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
+    factor = deformer._rigid_system("rest").factor
+    assert factor.backend == "superlu"
+    diagonal = np.linalg.norm(np.ptp(case.vertices, axis=0))
+    np.testing.assert_allclose(deformer.deform(case.pose), reference.deform(case.pose), rtol=0, atol=1e-9 * diagonal)
+
+
+def test_superlus_solves_release_the_lock():
+    """What the backend above is for: the main thread's longest wait while another thread solves is
+    a small part of one solve (cholespy's solves hold the lock for all of it)."""
+    path = sp.diags([-np.ones(299), 2.0 * np.ones(300), -np.ones(299)], [-1, 0, 1])
+    matrix = (sp.kronsum(path, path) + 1e-3 * sp.identity(300 * 300)).tocsc()  # solves of tens of ms
+    factor = SparseCholesky(matrix, "superlu")
+    right = np.ones((matrix.shape[0], 3))
+    np.testing.assert_allclose(matrix @ factor.solve(right), right, atol=1e-8)
+    started = time.perf_counter()
+    factor.solve(right)
+    one_solve = time.perf_counter() - started
+    assert longest_wait_beside(lambda: [factor.solve(right) for _ in range(5)]) < 0.5 * one_solve
+
+
+def test_a_superlu_factor_refactors_with_a_diagonal_and_refuses_a_singular_matrix():
+    factor = SparseCholesky(path_laplacian(50, 0.1), "superlu")
+    factor.refactor_with_diagonal(np.full(50, 2.9))
+    right = np.arange(50.0)
+    np.testing.assert_allclose(path_laplacian(50, 3.0) @ factor.solve(right), right, atol=1e-10)
+    assert not factor.refactor_values(lower_triangle(path_laplacian(50, 1.0)))  # cvxopt's alone
+    singular = sp.diags([-np.ones(49), np.r_[1.0, 2.0 * np.ones(48), 1.0], -np.ones(49)], [-1, 0, 1]).tocsc()
+    with pytest.raises(ValueError, match="not positive definite"):
+        SparseCholesky(singular, "superlu")
 
 
 def test_a_rebind_that_fails_while_its_rigid_system_is_built_beside_it_ends_and_keeps_the_old_binding(

@@ -83,21 +83,27 @@ def test_poses_posted_faster_than_the_full_result_still_get_it_while_it_moves(mo
         np.testing.assert_array_equal(result.positions, deformer.deform(result.transforms))
 
 
-def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come(monkeypatch):
+@pytest.mark.parametrize("lock_free", [True, False])
+def test_a_drag_right_after_a_rigid_bind_is_answered_by_rigid_steps_while_its_stages_come(monkeypatch, lock_free):
     """The Linear preview needs the stages a large mesh's Rigid bind leaves for later: the worker does
-    not wait for them, it starts them and answers with the rigid steps."""
+    not wait for them, it starts them (where their factorisation releases the interpreter lock; else
+    it would stop Blender for all of it, and they wait until first needed) and answers with the
+    rigid steps."""
     from deform_addon.core import deformer as deformer_module
 
     monkeypatch.setattr(deformer_module, "COARSE_ABOVE", 0)  # the camel as a large mesh
     monkeypatch.setattr(deformer_module, "STAGES_LATER_ABOVE", 0)
     case, deformer = camel()
     assert not deformer.stages_ready()
+    if not lock_free:  # cvxopt's Windows wheel
+        monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
     worker = RigidWorker(deformer)
     worker.post(case.transforms(0.5), linear_first=True)
     assert worker.wait(timeout=60)
     answer = worker.take()
     assert not answer.linear and not answer.final
-    deformer.wait_for_stages()  # started by the worker
+    assert (deformer._stages_job is not None) == lock_free
+    deformer.wait_for_stages()  # started by the worker, or here
     assert deformer.stages_ready()
 
 
