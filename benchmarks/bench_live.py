@@ -24,8 +24,10 @@ once (``reopened``): the longest block while their bindings are rebuilt beside B
 Outputs in ``--out``: ``live.md`` and ``live.json``.
 """
 
+import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,10 @@ TICK_SECONDS = 1 / 30
 
 #: The scenes also dragged right after their file is opened again (``reopened``).
 REOPENED = ("armadillo, hand pulled up", "bumpy grid 160k", "bumpy grid 1000k")
+
+#: The scenes also dragged as on Windows (``windows_path``), with each of ``WINDOWS_SOLVERS``.
+WINDOWS_PATH = ("bumpy grid 160k", "bumpy grid 1000k")
+WINDOWS_SOLVERS = {"superlu": "SuperLU (0.3.6)", "cholespy": "cholespy (0.3.5)"}
 
 
 def scenes():
@@ -66,7 +72,9 @@ def drag(case, ticks):
     for h in range(case.n_handles):
         item = ob.detail_deform.handles.add()
         item.vertex_group, item.empty = f"handle {h}", empties[h]
+    bind_started = time.perf_counter()
     measure.run_operator(bpy.ops.object.detail_deform_bind, ob)
+    bind_s = time.perf_counter() - bind_started
     binding = ensure_binding(ob)
     # as Blender's event loop does once the bind has returned (``beside``)
     binding.deformer.prepare_stages(only_lock_free=True)
@@ -120,7 +128,25 @@ def drag(case, ticks):
         "to_final_s": to_final,
         "update_s": update_s,
         "final_is_update": exact,
+        "bind_s": bind_s,
     }
+
+
+@contextmanager
+def windows_path(solver):
+    """Within it, the add-on solves as on Windows, where cvxopt's wheel builds CHOLMOD into its module
+    and ``nogil_solve`` cannot reach it; the rigid steps of a large mesh then take SuperLU's factor
+    (``solver="superlu"``, as since 0.3.6) or cholespy's (``"cholespy"``, as in 0.3.5)."""
+    core = f"{blender_session.glue().__name__}.core"
+    nogil_solve, deformer = sys.modules[f"{core}.nogil_solve"], sys.modules[f"{core}.deformer"]
+    saved = nogil_solve.available, deformer.LOCK_FREE_SOLVES_ABOVE
+    nogil_solve.available = lambda: False
+    if solver == "cholespy":
+        deformer.LOCK_FREE_SOLVES_ABOVE = sys.maxsize
+    try:
+        yield
+    finally:
+        nogil_solve.available, deformer.LOCK_FREE_SOLVES_ABOVE = saved
 
 
 def reopened(case, ticks, folder):
@@ -260,6 +286,31 @@ def reopened_markdown(rows, ticks):
     return "\n".join(lines)
 
 
+def windows_markdown(rows, ticks):
+    lines = [
+        "### As on Windows",
+        "",
+        "cvxopt's Windows wheel builds CHOLMOD into its module, where the solve that releases the "
+        "interpreter lock (``nogil_solve``) cannot reach it. Here that path is forced on this machine "
+        "(the add-on's code as it runs on Windows, not Windows itself), and the same drag of "
+        f"{ticks} ticks is made with the rigid steps' factor of each solver: SuperLU's, which a mesh "
+        "of 100k free vertices or more takes there since 0.3.6 (its solves release the lock), and "
+        "cholespy's, as in 0.3.5 (they hold it).",
+        "",
+        "| scene | vertices | rigid steps' solver | bind s | main thread per tick, median ms | longest block ms "
+        "| largest stretch ÷ full result's (worst shown) | ticks the shown pose lags (worst) | one Update s "
+        "| full result = Update's |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['case']} | {row['vertices']} | {WINDOWS_SOLVERS[row['solver']]} | {row['bind_s']:.1f} "
+            f"| {row['tick_ms']:.1f} | {row['longest_block_ms']:.0f} | {row['stretch_ratio']:.2f} "
+            f"| {row['lag_ticks']} | {row['update_s']:.2f} | {'yes' if row['final_is_update'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None):
     parser = report.bench_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=30)
@@ -279,10 +330,18 @@ def main(argv=None):
             if case.mesh in REOPENED:
                 reopened_rows.append(reopened(case, args.ticks, Path(folder)))
                 print(reopened_rows[-1], flush=True)
+    windows_rows = []
+    for case in cases:
+        for solver in WINDOWS_SOLVERS if case.mesh in WINDOWS_PATH else ():
+            with windows_path(solver):
+                windows_rows.append({**drag(case, args.ticks), "solver": solver})
+            print(windows_rows[-1], flush=True)
     sections = [markdown(rows, args.ticks)]
     if reopened_rows:
         sections.append(reopened_markdown(reopened_rows, args.ticks))
-    data = {"live": rows, "reopened": reopened_rows}
+    if windows_rows:
+        sections.append(windows_markdown(windows_rows, args.ticks))
+    data = {"live": rows, "reopened": reopened_rows, "windows_path": windows_rows}
     report.write_outputs(args.out, "live", "Live Edit with Rigid rotations", started, machine, sections, data)
 
 
