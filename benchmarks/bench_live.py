@@ -46,7 +46,7 @@ REOPENED = ("armadillo, hand pulled up", "bumpy grid 160k", "bumpy grid 1000k")
 
 #: The scenes also dragged as on Windows (``windows_path``), with each of ``WINDOWS_SOLVERS``.
 WINDOWS_PATH = ("bumpy grid 160k", "bumpy grid 1000k")
-WINDOWS_SOLVERS = {"superlu": "SuperLU (0.3.6)", "cholespy": "cholespy (0.3.5)"}
+WINDOWS_SOLVERS = {"superlu": "SuperLU (since 0.3.6)", "cholespy": "cholespy (0.3.5's)"}
 
 
 def scenes():
@@ -295,7 +295,9 @@ def windows_markdown(rows, ticks):
         "(the add-on's code as it runs on Windows, not Windows itself), and the same drag of "
         f"{ticks} ticks is made with the rigid steps' factor of each solver: SuperLU's, which a mesh "
         "of 100k free vertices or more takes there since 0.3.6 (its solves release the lock), and "
-        "cholespy's, as in 0.3.5 (they hold it).",
+        "cholespy's, as in 0.3.5 (they hold it). In both rows the stages a large Rigid bind leaves for "
+        "later wait until first needed, as there since 0.3.6 (0.3.5 computed them beside after the "
+        "bind, which held the main thread for about 10 s at a million vertices).",
         "",
         "| scene | vertices | rigid steps' solver | bind s | main thread per tick, median ms | longest block ms "
         "| largest stretch ÷ full result's (worst shown) | ticks the shown pose lags (worst) | one Update s "

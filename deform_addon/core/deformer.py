@@ -69,7 +69,7 @@ RIGID_SMOOTHNESS = 0.1
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: There, from this many free vertices on, the rigid steps' factor is SuperLU's (``solver``) instead,
-#: whose factorisation and solves release the lock: a drag's solves no longer stop Blender's main
+#: whose solves release the lock: a drag's solves no longer stop Blender's main
 #: thread (cholespy's held it 50 to 80 ms a solve at 160k vertices, and about a quarter of a second at
 #: a million). It is slower: for a million-vertex grid's cotangent system on the benchmark's Linux
 #: machine, 18 s to factor instead of 3 s and 0.44 s a solve instead of 0.25 s (at 160k, 1.1 s and

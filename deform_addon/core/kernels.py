@@ -175,7 +175,9 @@ def _try_rigid_fit(rigid):
     rigid.sandwich(ring_start, ring_vertex, terms[0], ring_start, ring_vertex, terms[1], ring_start, ring_vertex,
                    terms[2], product)  # fmt: skip
     blended = np.zeros((4, 3))
-    rigid.blend(quaternions, ring_start, ring_vertex, np.ones(9), np.array([0, -1, -1]), start, 0, 3, blended)
+    rigid.blend(
+        quaternions, ring_start, ring_vertex, np.ones(9), np.array([0, -1, -1], dtype=np.int64), start, 0, 3, blended
+    )
     turned = np.zeros((3, 3, 3))
     rigid.rotations(blended, 0, 3, turned)
     times = np.zeros((3, 3))

@@ -140,7 +140,11 @@ class RigidWorker:
             # two moves (a slow or busy machine), cancelling it left a single step from the start to
             # show, which folds behind a twist. Finished, the shown pose lags a move or two instead.
             self._drag = None  # a later warm step starts afresh
-            return RigidResult(transforms, self._full(transforms, cancellable=False).positions, final=False)
+            started = time.perf_counter()
+            full = self._full(transforms, cancellable=False)
+            # timed again: where the machine has slowed, the next move goes back to warm steps
+            self._step_seconds = (time.perf_counter() - started) / max(1, self._full_steps)
+            return RigidResult(transforms, full.positions, final=False)
         started = time.perf_counter()
         if self._drag is None:
             self._drag = self._deformer.rigid_steps(transforms)

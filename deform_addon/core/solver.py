@@ -4,8 +4,9 @@ Two bindings of SuiteSparse's CHOLMOD, chosen by measurement (``benchmarks/bench
 ``cvxopt.cholmod`` (supernodal, the faster factor of the two) where its wheel loads, and ``cholespy``
 otherwise (its wheels cover older macOS releases than cvxopt's). A third, ``superlu`` (scipy's LU,
 pivoting on the diagonal alone, which a positive definite matrix allows), is slower to factor and to
-solve, but releases the interpreter lock in both: the rigid steps of a large mesh take it where
-cvxopt's solves cannot release it (its Windows wheel) and cholespy's hold it.
+solve, but its solves release the interpreter lock, and so does its factorisation but for the check
+of its pivots (a copy of U, tens of milliseconds at 60k unknowns): the rigid steps of a large mesh
+take it where cvxopt's solves cannot release the lock (its Windows wheel) and cholespy's hold it.
 """
 
 import numpy as np
@@ -226,7 +227,9 @@ def _superlu_factor(lower):
     matrix = (lower + sp.tril(lower, -1, format="csc").T).tocsc()
     try:
         factor = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    except RuntimeError as error:  # "Factor is exactly singular"
+    except RuntimeError as error:
+        if "singular" not in str(error):  # "Factor is exactly singular"; anything else is not ours to word
+            raise
         raise ArithmeticError(NOT_POSITIVE_DEFINITE) from error
     if not np.array_equal(factor.perm_r, factor.perm_c) or not (factor.U.diagonal() > 0).all():
         raise ArithmeticError(NOT_POSITIVE_DEFINITE)

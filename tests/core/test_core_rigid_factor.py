@@ -61,8 +61,7 @@ def test_where_solves_hold_the_lock_the_rigid_steps_keep_cholespys_faster_solves
 
 def test_where_solves_hold_the_lock_a_large_meshs_rigid_steps_take_superlu_which_releases_it(monkeypatch):
     """Without the lock-free solve (cvxopt's Windows wheel), a large mesh's rigid steps solve with
-    SuperLU: the same Rigid result, and a drag's solves on the worker thread leave the main thread
-    running, where cholespy's held it for each solve."""
+    SuperLU (whose solves release the lock: the test below) and give the same Rigid result."""
     case = tube_scene("bent 100", "bend", 100, radius=0.5, length=4.0, around=48)
     reference = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=0.2, rotations="rigid")
     monkeypatch.setattr(deformer_module.nogil_solve, "available", lambda: False)
@@ -77,8 +76,9 @@ def test_where_solves_hold_the_lock_a_large_meshs_rigid_steps_take_superlu_which
 def test_superlus_solves_release_the_lock():
     """What the backend above is for: the main thread's longest wait while another thread solves is
     a small part of one solve (cholespy's solves hold the lock for all of it)."""
-    path = sp.diags([-np.ones(299), 2.0 * np.ones(300), -np.ones(299)], [-1, 0, 1])
-    matrix = (sp.kronsum(path, path) + 1e-3 * sp.identity(300 * 300)).tocsc()  # solves of tens of ms
+    side = 400  # solves of some 40 ms: a busy machine's scheduling gaps are a small part of one
+    path = sp.diags([-np.ones(side - 1), 2.0 * np.ones(side), -np.ones(side - 1)], [-1, 0, 1])
+    matrix = (sp.kronsum(path, path) + 1e-3 * sp.identity(side * side)).tocsc()
     factor = SparseCholesky(matrix, "superlu")
     right = np.ones((matrix.shape[0], 3))
     np.testing.assert_allclose(matrix @ factor.solve(right), right, atol=1e-8)
