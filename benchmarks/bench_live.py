@@ -44,8 +44,9 @@ TICK_SECONDS = 1 / 30
 #: The scenes also dragged right after their file is opened again (``reopened``).
 REOPENED = ("armadillo, hand pulled up", "bumpy grid 160k", "bumpy grid 1000k")
 
-#: The scenes also dragged as on Windows (``windows_path``), with each of ``WINDOWS_SOLVERS``.
-WINDOWS_PATH = ("bumpy grid 160k", "bumpy grid 1000k")
+#: The scenes also dragged as on Windows (``windows_path``), with each of ``WINDOWS_SOLVERS`` (smaller
+#: meshes keep cholespy's factor there: ``deformer.LOCK_FREE_SOLVES_ABOVE``).
+WINDOWS_PATH = ("bumpy grid 1000k",)
 WINDOWS_SOLVERS = {"superlu": "SuperLU (since 0.3.6)", "cholespy": "cholespy (0.3.5's)"}
 
 
@@ -294,7 +295,7 @@ def windows_markdown(rows, ticks):
         "interpreter lock (``nogil_solve``) cannot reach it. Here that path is forced on this machine "
         "(the add-on's code as it runs on Windows, not Windows itself), and the same drag of "
         f"{ticks} ticks is made with the rigid steps' factor of each solver: SuperLU's, which a mesh "
-        "of 100k free vertices or more takes there since 0.3.6 (its solves release the lock), and "
+        "of 400k free vertices or more takes there since 0.3.6 (its solves release the lock), and "
         "cholespy's, as in 0.3.5 (they hold it). In both rows the stages a large Rigid bind leaves for "
         "later wait until first needed, as there since 0.3.6 (0.3.5 computed them beside after the "
         "bind, which held the main thread for about 10 s at a million vertices).",

@@ -69,12 +69,13 @@ RIGID_SMOOTHNESS = 0.1
 SOLVE_HEAVY_BACKEND = "cholespy" if "cholespy" in BACKENDS else None
 
 #: There, from this many free vertices on, the rigid steps' factor is SuperLU's (``solver``) instead,
-#: whose solves release the lock: a drag's solves no longer stop Blender's main
-#: thread (cholespy's held it 50 to 80 ms a solve at 160k vertices, and about a quarter of a second at
-#: a million). It is slower: for a million-vertex grid's cotangent system on the benchmark's Linux
-#: machine, 18 s to factor instead of 3 s and 0.44 s a solve instead of 0.25 s (at 160k, 1.1 s and
-#: 42 to 56 ms instead of 0.24 s and 33 to 36 ms).
-LOCK_FREE_SOLVES_ABOVE = 100_000
+#: whose solves release the lock: a drag's solves no longer stop Blender's main thread (with that path
+#: forced on the benchmark's Linux machine, cholespy's held it for up to 198 ms a tick at a million
+#: vertices, SuperLU's for 33 ms). It is slower: for a million-vertex grid's cotangent system, 18 s
+#: to factor instead of 3 s and 0.44 s a solve instead of 0.25 s; and at 160k an Update took 0.14 s
+#: instead of 0.06 s where cholespy's longest hold was 27 ms. Below this size cholespy's holds stay
+#: under about 100 ms, and its quicker factor and solves are kept.
+LOCK_FREE_SOLVES_ABOVE = 400_000
 
 #: From this many free vertices on, the rigid steps reuse the bind's factor (cvxopt), refactored for
 #: their system (Smooth ARAP's has its pattern: below ``COARSE_ABOVE``, with a rigid smoothness above
