@@ -78,7 +78,7 @@ def drag(case, ticks):
     bind_s = time.perf_counter() - bind_started
     binding = ensure_binding(ob)
     # as Blender's event loop does once the bind has returned (``beside``)
-    binding.deformer.prepare_stages(only_lock_free=True)
+    binding.deformer.prepare_stages()
     session = live_edit.LiveSession(ob)
     now = [0.0]
     session.clock = lambda: now[0]

@@ -55,7 +55,7 @@ def budget(case, frames):
     bound = time.perf_counter()
     bind_s = bound - started
     deformer = blender_session.glue("binding").ensure_binding(ob).deformer
-    deformer.prepare_stages(only_lock_free=True)  # as Blender's event loop does once the bind has returned (``beside``)
+    deformer.prepare_stages()  # as Blender's event loop does once the bind has returned (``beside``)
     measure.pose_empties(empties, binds, case.pose)
     bpy.context.view_layer.update()
     measure.run_operator(bpy.ops.object.detail_deform_update, ob)  # while the bind's stages are computed beside

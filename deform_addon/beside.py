@@ -51,7 +51,7 @@ def start_pending():
     while _pending:
         deformer = _pending.pop(0)()
         if deformer is not None:
-            deformer.prepare_stages(only_lock_free=True)
+            deformer.prepare_stages()
     kernels.warm_up_in_background()
     return None
 

@@ -194,7 +194,7 @@ class Preparation:
                 # Started here, on this thread beside Blender (a preparation runs only where one may),
                 # so that the next preparation waits for them: one bind's memory at a time. Where their
                 # factorisation holds the lock (cvxopt's Windows wheel) they wait until first needed.
-                deformer.prepare_stages(only_lock_free=True)
+                deformer.prepare_stages()
             Preparation._last_built = weakref.ref(deformer)
             return deformer
 

@@ -366,20 +366,23 @@ class Deformer:
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
 
-    def prepare_stages(self, *, only_lock_free=False):
+    def prepare_stages(self):
         """Start computing B, the details and the basis with B's offset beside, where a Rigid bind left
         them for later and nothing computes them yet; return at once (see ``_build_stages``).
 
         Without it they are computed when first needed (``wait_for_stages``): a script that only asks
-        for the Rigid result never computes them. The job's thread is not a daemon: a process ending
-        while it runs waits for it, so that no factorisation runs on while Python and Blender shut down.
-        only_lock_free: start them only where their factorisation releases the interpreter lock
-        (``nogil_solve``). Where it cannot (cvxopt's Windows wheel), a job beside would stop the
-        caller's thread for the whole factorisation (11.5 s at a million vertices, with that path
-        forced on the benchmark's machine): they wait until first needed there.
+        for the Rigid result never computes them. Nothing starts where their factorisation cannot
+        release the interpreter lock (``nogil_solve``: cvxopt's Windows wheel): a job beside would stop
+        the caller's thread for all of it (11.5 s at a million vertices, with that path forced on the
+        benchmark's machine), so there they wait until first needed. The job's thread is not a daemon:
+        a process ending while it runs waits for it, so that no factorisation runs on while Python and
+        Blender shut down.
         """
-        if only_lock_free and not nogil_solve.available():
-            return
+        if nogil_solve.available():
+            self._start_stages()
+
+    def _start_stages(self):
+        """Start the job of ``prepare_stages`` (wherever the lock goes), unless nothing is left for it."""
         with self._stages_lock:
             if self._stages_left is not None:
                 self._stages_job = Beside(partial(self._build_stages, *self._stages_left), daemon=False)
@@ -390,7 +393,7 @@ class Deformer:
 
         Raises ``ValueError`` if they could not be computed (also for running out of memory).
         """
-        self.prepare_stages()
+        self._start_stages()
         job = self._stages_job
         if job is None:
             return

@@ -112,7 +112,7 @@ class RigidWorker:
                     if linear_first and self._deformer.stages_ready():
                         self._publish(self._linear(transforms))
                     elif linear_first:  # its stages are not in yet: the rigid steps answer first
-                        self._deformer.prepare_stages(only_lock_free=True)
+                        self._deformer.prepare_stages()
                     result = self._full(transforms) if final else self._step(transforms)
             except Exception as error:  # a live path must never lose its worker to one bad pose
                 self.error = error
