@@ -15,7 +15,7 @@ from .messages import tell
 from .poses import pose_new_handle
 from .reset import apply, reset, unbind
 from .targets import describe
-from .update import update
+from .update import update_after_stages
 
 #: A file path property that may start with // (relative to the .blend) says so; Blender 4.2 has no such option.
 RELATIVE_PATH = (
@@ -91,7 +91,7 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
 
     def _bind_and_show(self, ob):
         self._merged = bind(ob, progress=bpy.context.window_manager.progress_update).layout.merged
-        update(ob)
+        return update_after_stages(ob)  # the stages B and B' show B, which a Rigid bind leaves for later
 
 
 class OBJECT_OT_detail_deform_update(_StepOperator, bpy.types.Operator):
@@ -99,7 +99,7 @@ class OBJECT_OT_detail_deform_update(_StepOperator, bpy.types.Operator):
 
     bl_idname = "object.detail_deform_update"
     bl_label = "Update"
-    step = staticmethod(update)
+    step = staticmethod(update_after_stages)
 
 
 class OBJECT_OT_detail_deform_reset(_StepOperator, bpy.types.Operator):

@@ -5,8 +5,10 @@ the mesh already shows it (``only_if_changed``), so a depsgraph update that move
 few matrix products. Stages and rotations are the core's names here (``enums``).
 """
 
+import logging
 import time
 
+import bpy
 import numpy as np
 
 from . import cache, enums, shape_keys
@@ -15,6 +17,8 @@ from .messages import tell, tell_warnings
 from .poses import handle_transforms, mirrored
 from .space import remember_space, watch
 from .targets import gone
+
+log = logging.getLogger(__name__)
 
 
 def update(ob, only_if_changed=False, depsgraph=None, rotations=None, wait=True):
@@ -41,6 +45,39 @@ def update(ob, only_if_changed=False, depsgraph=None, rotations=None, wait=True)
     _write(ob, binding, stage_positions(binding, stage, transforms, rotations), (stage, transforms, rotations))
     settings.update_time = time.perf_counter() - started
     return True
+
+
+def waits_for_stages(ob):
+    """Return True if an update of ob would first compute B and its details, which a Rigid bind of a
+    large mesh leaves for later (the Linear result and the stages B and B' need them), or wait for
+    the job computing them beside."""
+    binding = cache.get(ob)
+    settings = ob.detail_deform
+    if binding is None or not settings.is_bound or binding.deformer.stages_ready():
+        return False
+    stage = enums.stage(settings)
+    return stage in ("smooth", "smooth_deformed") or (stage == "result" and enums.rotations(settings) == "linear")
+
+
+def update_after_stages(ob):
+    """``update`` ob, showing the cursor's progress while it first waits for B and its details (seconds at
+    a million vertices, see ``waits_for_stages``); return the sentence saying so, or None if it did not wait."""
+    if not waits_for_stages(ob):
+        update(ob)
+        return None
+    window_manager = bpy.context.window_manager
+    window_manager.progress_begin(0.0, 1.0)
+    started = time.perf_counter()
+    try:
+        update(ob)
+    finally:
+        window_manager.progress_end()
+    sentence = (
+        f"Computed the smooth surface B and its details first ({time.perf_counter() - started:.1f} s): "
+        "a Rigid bind leaves them for later, and the next updates do not wait for them."
+    )
+    log.info("Detail Deform: %s: %s", ob.name, sentence)
+    return sentence
 
 
 def show_result(ob, transforms, result, rotations):
@@ -112,7 +149,7 @@ def show_stage_after_change(ob, context):
     """A setting the mesh shows changed: show it at once if ob is bound (say why not otherwise)."""
     if ob.detail_deform.is_bound:
         try:
-            update(ob)
+            update_after_stages(ob)
         except ValueError as error:
             tell(ob, str(error))
         else:

@@ -396,5 +396,25 @@ def test_a_scripted_bind_leaves_nothing_running_beside_when_it_returns(empty_sce
     assert deformer.stages_ready()
 
 
+def test_a_bind_that_shows_b_says_it_computed_what_the_rigid_bind_left_for_later(empty_scene, glue, monkeypatch, capfd):
+    """A student looking at stage B binds a large mesh with the defaults: B and its details, which a
+    Rigid bind leaves for later (every bind here, by the lowered thresholds), are computed before the
+    stage can show, and the report says why that took longer; the next update does not wait."""
+    core_deformer = importlib.import_module(glue.binding.__name__.rsplit(".", 1)[0] + ".core.deformer")
+    ob, _empty, vertices = two_handle_grid()
+    monkeypatch.setattr(core_deformer, "COARSE_ABOVE", 0)
+    monkeypatch.setattr(core_deformer, "STAGES_LATER_ABOVE", 0)
+    ob.detail_deform.stage = "SMOOTH"
+    capfd.readouterr()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert "Computed the smooth surface B and its details first" in capfd.readouterr().out
+    assert glue.binding.ensure_binding(ob).deformer.stages_ready()
+    smooth = positions(ob)
+    assert np.isfinite(smooth).all() and np.abs(smooth - vertices).max() > 1e-3  # B, not the rest shape
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert "Computed the smooth surface B" not in capfd.readouterr().out
+    np.testing.assert_array_equal(positions(ob), smooth)
+
+
 #: The names of the threads Detail Deform computes on beside the main thread (its idle pool aside).
 WORK_BESIDE = {"detail_deform_beside", "detail_deform_warm_up", "detail_deform_rigid"}
