@@ -18,6 +18,9 @@ policy, which posts each frame's pose to the rigid worker and writes what it fin
 frame what the mesh shows against the full result at the pose it shows, how many frames that pose
 lags, and the time from the last frame to the full result.
 
+The reference solve (``report.reference_solve_ms``) is timed at the start (the machine line) and at
+the end, so that runs of different hours can be compared.
+
 Outputs in ``--out``: ``rigid.md`` and ``rigid.json``.
 """
 
@@ -152,10 +155,14 @@ def viewport_playback(case, ob, frames):
     }
 
 
-def markdown(rows, frames):
+def markdown(rows, frames, reference_at_end):
     lines = [
         f"Bumpy grids, 2 handles, the defaults (Auto, Rigid), through the operators; playback: {frames} "
         "keyframed frames with Follow Empties, a `frame_set` loop.",
+        "",
+        f"The machine's pace: the reference solve (`report.reference_solve_ms`) took {reference_at_end:.1f} ms at "
+        "the end of the run (at its start: the machine line). An Update and a frame here are mostly such "
+        "solves, so they scale with it from hour to hour.",
         "",
         "The bind returns once the Rigid result can be computed; B, its details and the Linear result are "
         "computed beside after it (`Deformer.wait_for_stages`): the first Update runs beside that work, the "
@@ -196,8 +203,17 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=FRAMES)
     args = report.parsed(parser, argv)
     machine, started, rows = measure.rows_in_blender(args.sizes, lambda size: budget(grid_case(size), args.frames))
-    sections = [markdown(rows, args.frames)]
-    report.write_outputs(args.out, "rigid", "The defaults on large meshes", started, machine, sections, {"rigid": rows})
+    reference_at_end = report.reference_solve_ms()
+    sections = [markdown(rows, args.frames, reference_at_end)]
+    report.write_outputs(
+        args.out,
+        "rigid",
+        "The defaults on large meshes",
+        started,
+        machine,
+        sections,
+        {"rigid": rows, "reference_solve_ms_at_end": reference_at_end},
+    )
 
 
 if __name__ == "__main__":

@@ -112,8 +112,37 @@ def machine_description():
     return (
         f"{model}, {os.cpu_count()} cores, {gigabytes}{platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, bpy {bpy.app.version_string}, numpy {np.__version__}, {decode}; "
-        f"load average at start {load}"
+        f"load average at start {load}; reference solve at start {reference_solve_ms():.1f} ms"
     )
+
+
+#: The grid of ``reference_solve_ms``: side x side vertices.
+REFERENCE_SIDE = 400
+
+
+def reference_solve_ms(repeats=15):
+    """Return the median time in ms of one fixed solve, the machine's pace at that moment.
+
+    The solve is three columns through the project's solver (CHOLMOD), with a factor of a
+    ``REFERENCE_SIDE`` squared grid's Laplacian (plus a small diagonal). That is the work that dominates
+    a Rigid Update at 160k vertices. The machine drifts by up to 2.5 times between hours, so two runs'
+    figures compare only beside their reference times.
+    """
+    import scipy.sparse as sp
+
+    from deform_addon.core.solver import SparseCholesky
+
+    path = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(REFERENCE_SIDE, REFERENCE_SIDE))
+    grid = sp.kron(path, sp.identity(REFERENCE_SIDE)) + sp.kron(sp.identity(REFERENCE_SIDE), path)
+    factor = SparseCholesky((grid + 1e-3 * sp.identity(REFERENCE_SIDE**2)).tocsc())
+    right_sides = np.random.default_rng(0).standard_normal((REFERENCE_SIDE**2, 3))
+    factor.solve(right_sides)
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        factor.solve(right_sides)
+        times.append(time.perf_counter() - started)
+    return 1e3 * float(np.median(times))
 
 
 def plot_move_times(rows, out_path):
