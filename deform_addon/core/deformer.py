@@ -169,6 +169,7 @@ class Deformer:
         self._stages_left = None  # the arguments of ``_build_stages`` a Rigid bind left for later
         self._stages_job = None  # the ``Beside`` computing them (``prepare_stages``)
         self._prepare_mesh()
+        self._check_detail_size_fits()
         self.timings["matrices"] = time.perf_counter() - started
         if progress:
             progress(0.0)  # the mesh's matrices are built: a caller may stop the bind here
@@ -200,6 +201,21 @@ class Deformer:
             self._mesh_warnings.append(
                 f"{int(degenerate.sum())} zero-area or needle triangles are left out of the smoothing system."
             )
+
+    def _check_detail_size_fits(self):
+        """Raise ``ValueError`` if the detail size's pull ``M / L^4`` is not a finite positive number on this mesh."""
+        if self.detail_size == 0:
+            return
+        pull = detail_pull(self._operators.mass, self.detail_size)
+        if np.isfinite(pull).all() and (pull > 0).all():
+            return
+        edge = np.sqrt(self._lost_tangent_sq) / 1e-6  # the mean edge length
+        too = "large" if not (pull > 0).all() else "small"
+        raise ValueError(
+            f"The detail size {self.detail_size:g} is too {too} for a mesh whose edges are about {edge:.3g} long "
+            "(its fourth power leaves the range of floating-point numbers): choose a length near the size "
+            "of the mesh's details, or the automatic size."
+        )
 
     def rebind(self, handle_ids, *, progress=None, n_handles=None):
         """Factor the system for a new handle assignment (``(n,)`` int, as in the constructor).

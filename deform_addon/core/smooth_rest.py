@@ -48,8 +48,13 @@ def carry_offset(phi_t, offset_t):
 
 
 def detail_pull(mass_free, detail_size):
-    """Return the pull towards S of every free vertex, ``M_ff / L^4``, ``(n_f,)`` (the masses ``(n_f,)``)."""
-    return mass_free / detail_size**4
+    """Return the pull towards S of every free vertex, ``M_ff / L^4``, ``(n_f,)`` (the masses ``(n_f,)``).
+
+    A length whose fourth power leaves float64's range gives a pull of 0 or infinity (not an error:
+    ``Deformer`` refuses such a size with a sentence).
+    """
+    with np.errstate(over="ignore", divide="ignore", under="ignore"):
+        return mass_free / np.float64(detail_size) ** 4
 
 
 def smooth_rest_free(pull, rest_free, coupling, rest_constrained, factor):

@@ -186,6 +186,13 @@ def test_detail_size_and_rotations_flags_give_the_core_result(tmp_path):
         np.testing.assert_allclose(read_mesh(out)[0], deformer.deform(np.stack([np.eye(4), T])), rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("value", ["1e300", "1e-300"])
+def test_a_detail_size_out_of_range_for_the_mesh_is_one_error_line(value):
+    mesh, sel, _ = SURVEY_SCENARIOS["bar"]
+    line = assert_one_error_line(run_cli(mesh, "--sel", sel, "-o", "x.off", "--detail-size", value))
+    assert "The detail size" in line and "for a mesh whose edges are about" in line
+
+
 @pytest.mark.parametrize("value", ["-1", "nan", "inf", "big"])
 def test_a_bad_detail_size_is_a_usage_error(value, capsys):
     mesh, sel, _ = SURVEY_SCENARIOS["bar"]

@@ -113,6 +113,13 @@ def test_bad_input_is_one_clear_value_error(woody, change, message):
         Deformer(*change(*woody))
 
 
+@pytest.mark.parametrize(("detail_size", "too"), [(1e300, "large"), (1e-300, "small")])
+def test_a_detail_size_whose_fourth_power_leaves_float_range_is_one_sentence(woody, detail_size, too):
+    """B's pull is M / L^4: 1e300 overflowed in Python's power and 1e-300 divided by zero (0.3.6)."""
+    with pytest.raises(ValueError, match=f"The detail size .* is too {too} for a mesh whose edges are about"):
+        Deformer(*woody, detail_size=detail_size)
+
+
 def test_every_face_degenerate_is_a_value_error():
     vertices = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
     with pytest.raises(ValueError, match="zero area"):
