@@ -10,6 +10,7 @@ import numpy as np
 from . import enums, shape_keys
 from .binding import ensure_binding
 from .core.point_cache import PC2Writer
+from .paths import absolute_path
 from .poses import handle_transforms
 from .reset import reset
 from .update import stage_positions
@@ -30,13 +31,9 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     binding = ensure_binding(ob)
     if not filepath:
         raise ValueError("Choose the file to bake into (a .pc2 point cache).")
-    if filepath.startswith("//") and not bpy.data.filepath:
-        raise ValueError(
-            "Save the .blend first, or choose an absolute path: a path starting with // is relative to it."
-        )
+    path = absolute_path(filepath)
     if frame_end < frame_start:
         raise ValueError(f"The last frame to bake ({frame_end}) comes before the first ({frame_start}).")
-    path = bpy.path.abspath(filepath)
     scene = bpy.context.scene
     frame_before = (scene.frame_current, scene.frame_subframe)
     frames = range(frame_start, frame_end + 1)

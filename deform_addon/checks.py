@@ -44,11 +44,22 @@ def check_rest_fits(ob):
 
 
 def other_bound_users(ob):
-    """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest)."""
+    """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest).
+
+    An Alt+D copy of a bound object copies its settings, bound too, though it was never bound. The
+    mesh names the object whose Bind it holds (``Mesh.detail_deform_owner``): that one's copies do
+    not count against it, and it alone counts against them. Without that name (a file of 0.3.6 or
+    older, or the bound object renamed since), every other object flagged bound counts.
+    """
     mesh = ob.data
     if mesh.users < 2:
         return []
-    return [other for other in bpy.data.objects if other.data == mesh and other != ob and other.detail_deform.is_bound]
+    users = (other for other in bpy.data.objects if other.data == mesh and other != ob)
+    flagged = [other for other in users if other.detail_deform.is_bound]
+    owner = mesh.detail_deform_owner
+    if not flagged or (owner == ob.name and ob.detail_deform.is_bound):
+        return []
+    return [other for other in flagged if other.name == owner] or flagged
 
 
 def check_mesh_not_bound_elsewhere(ob):

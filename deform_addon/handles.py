@@ -11,6 +11,7 @@ from mathutils import Matrix, Vector
 from . import mesh_data
 from .checks import check_mesh_object
 from .core.handle_files import read_def, read_handles, read_sel
+from .paths import absolute_path
 from .poses import take_bind_pose
 
 
@@ -73,15 +74,15 @@ def import_handles(ob, path, def_path=None):
         raise ValueError("Choose a .sel or .json handles file.")
     n = len(ob.data.vertices)
     if path.lower().endswith(".json"):
-        handle_ids, transforms, names = read_handles(bpy.path.abspath(path), n)
+        handle_ids, transforms, names = read_handles(absolute_path(path), n)
         names = list(names or [])
         handles = [
             (names[h] if h < len(names) and names[h] else f"Handle {h + 1}", np.flatnonzero(handle_ids == h), T, True)
             for h, T in enumerate(transforms)
         ]
     else:
-        labels = read_sel(bpy.path.abspath(path), n)
-        pose = read_def(bpy.path.abspath(def_path)) if def_path else np.eye(4)
+        labels = read_sel(absolute_path(path), n)
+        pose = read_def(absolute_path(def_path)) if def_path else np.eye(4)
         handles = [("fixed", np.flatnonzero(labels == 0), np.eye(4), False)]
         handles.append(("handle", np.flatnonzero(labels == 2), pose, True))
 

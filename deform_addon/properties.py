@@ -17,7 +17,7 @@ from . import relations
 from .core.smooth_rest import DEFAULT_DETAIL_EDGES
 from .enums import ROTATION_ITEMS, STAGE_ITEMS, to_panel
 from .follow_empties import follow_empties_switched
-from .poses import target_assigned
+from .poses import forget_bind_pose, target_assigned
 from .update import show_stage_after_change
 
 IDENTITY = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
@@ -34,6 +34,8 @@ def _edit_detail_size(settings, context):
 
 def _assign_target(item, context):
     ob = item.id_data
+    if item.empty is None:
+        forget_bind_pose(item)  # cleared on purpose: a fixed anchor, not a target gone
     if relations.sync(ob):
         relations.evaluate_targets(context)  # a hidden target where the frame puts it, before its bind pose
     target_assigned(ob)
@@ -148,9 +150,15 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Object.detail_deform = PointerProperty(type=DetailDeformSettings)
+    bpy.types.Mesh.detail_deform_owner = StringProperty(
+        name="Bound Object",
+        description="The object whose Bind this mesh holds (an Alt+D copy shares the mesh and copies the object's "
+        "settings, but is not bound)",
+    )
 
 
 def unregister():
+    del bpy.types.Mesh.detail_deform_owner
     del bpy.types.Object.detail_deform
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

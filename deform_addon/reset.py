@@ -22,7 +22,7 @@ def reset(ob):
     check_mesh_object(ob)
     rest = mesh_data.read_rest(ob.data)
     if rest is None:
-        raise ValueError(f"{ob.name} has no stored rest shape to reset to (it was never bound).")
+        raise ValueError(f"{ob.name} is not bound: it has no stored rest shape to go back to.")
     check_rest_fits(ob)
     if watch(ob):
         rest = mesh_data.read_rest(ob.data)
@@ -67,6 +67,7 @@ def _drop_binding(ob):
     if not other_bound_users(ob):
         mesh_data.drop_rest(ob.data)
         shape_keys.forget(ob.data)  # the keys keep what they show
+        ob.data.detail_deform_owner = ""
     settings.is_bound = False
     settings.keys_stored = False
     settings.follow_empties = False

@@ -63,6 +63,9 @@ def follow_space_change(ob):
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
         object_bound = object_bound if object_bound.any() else then  # not taken yet: the one before
         item.bind_object_matrix = as_blender_matrix(object_bound @ undo_change)
+    if not settings.detail_size_auto:  # a length typed in the mesh's units scales with them (Auto: computed anew)
+        scale = abs(np.linalg.det(change[:3, :3])) ** (1.0 / 3.0)  # an uneven scale: the mean of the axes'
+        settings["detail_size"] = settings.detail_size * scale  # as stored, without the update that rebinds
     cache.drop(ob)
     settings.written_matrix = ob.matrix_world
     settings.written_probe = probe_now.ravel().tolist()

@@ -2,6 +2,8 @@
 
 import bpy
 
+from .checks import other_bound_users
+
 
 class DETAILDEFORM_UL_handles(bpy.types.UIList):
     """One row per handle: its vertex group and what moves it (an object, or a bone of an Armature)."""
@@ -60,7 +62,10 @@ def draw_detail_deform(layout, ob):
     box = layout.box()
     if settings.message:
         box.label(text=settings.message, icon="ERROR")
-    if settings.is_bound:
+    sharing = other_bound_users(ob) if settings.is_bound else []
+    if sharing:
+        box.label(text=f"Shares its mesh with {sharing[0].name}, which is bound to it", icon="INFO")
+    elif settings.is_bound:
         box.label(text=f"Bound: {settings.vertex_count} vertices, {settings.handle_count} handles", icon="CHECKMARK")
         box.label(text=f"Bind {settings.bind_time:.2f} s, last update {1e3 * settings.update_time:.1f} ms")
     else:

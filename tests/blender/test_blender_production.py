@@ -165,6 +165,8 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
     assert path.stat().st_size == 32 + 3 * len(ob.data.vertices) * 12 and not len(ob.modifiers)
     with pytest.raises(RuntimeError, match="Save the .blend first"):
         bpy.ops.object.detail_deform_bake(filepath="//grid.pc2", frame_start=1, frame_end=3)
+    with pytest.raises(RuntimeError, match="Save the .blend first"):  # not a file where Blender was started
+        bpy.ops.object.detail_deform_import_handles(filepath="//handles.json")
     with pytest.raises(RuntimeError, match="comes before the first"):
         bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
     with pytest.raises(RuntimeError, match="Cannot write the bake"):
@@ -191,6 +193,9 @@ def test_reset_and_unbind_switch_following_off_and_say_so(empty_scene, capfd):
     assert not ob.detail_deform.follow_empties and not ob.detail_deform.is_bound
     assert "Follow Empties is off now" in capfd.readouterr().out
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    for operator in (bpy.ops.object.detail_deform_unbind, bpy.ops.object.detail_deform_reset):
+        with pytest.raises(RuntimeError, match="Grid is not bound: it has no stored rest shape"):
+            operator()  # once unbound (0.3.6 said "it was never bound")
 
 
 def test_apply_without_handle_rows_keeps_the_shape_and_drops_the_binding(empty_scene, glue):
@@ -258,6 +263,39 @@ def test_a_linked_duplicate_never_takes_the_rest_shape_away(empty_scene, glue):
     activate(twin)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # now the twin binds the rest
     np.testing.assert_array_equal(glue.mesh_data.read_rest(ob.data), vertices.astype(np.float32))
+
+
+def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens(empty_scene, glue, tmp_path):
+    """A farm renders a file where a bound, following mesh was Alt+D duplicated: the copy (flagged
+    bound, never bound) used to make the original's rebuild refuse, which switched its Follow Empties
+    off at the first frame, so the render showed the mesh at rest."""
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = True
+    scene = bpy.context.scene
+    empty.keyframe_insert("location", frame=1)
+    empty.location.z += 0.5
+    empty.keyframe_insert("location", frame=10)
+    twin = ob.copy()  # what Alt+D makes
+    scene.collection.objects.link(twin)
+    twin.location.x += 3.0
+    scene.frame_set(10)
+    at_ten = positions(ob)
+    assert at_ten[:, 2].max() > 0.5  # the tip followed the Empty up
+    scene.frame_set(1)
+    path = str(tmp_path / "twins.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene, ob, twin = bpy.context.scene, bpy.data.objects["Grid"], bpy.data.objects["Grid.001"]
+    scene.frame_set(10)
+    np.testing.assert_allclose(positions(ob), at_ten, atol=1e-6)
+    assert ob.detail_deform.follow_empties and not ob.detail_deform.message
+    assert glue.checks.other_bound_users(twin) == [ob] and glue.checks.other_bound_users(ob) == []
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # a Rebind of the original too
+    activate(twin)
+    with pytest.raises(RuntimeError, match="shares its mesh with Grid, which is bound"):
+        bpy.ops.object.detail_deform_update()
 
 
 # --------------------------------------------------- 4: Apply Scale / Rotation, Set Origin

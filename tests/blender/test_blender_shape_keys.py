@@ -163,6 +163,28 @@ def test_a_key_added_or_sculpted_while_posed_rides_from_there(empty_scene, glue)
     np.testing.assert_allclose(key_positions(tip_key)[inner], expected, atol=1e-5)
 
 
+@pytest.mark.parametrize("basis_at_bind", [False, True])
+def test_keys_added_while_posed_to_a_mesh_bound_without_keys_ride_from_there(empty_scene, basis_at_bind):
+    """Bound with no keys (or a Basis alone), posed, then keys added: nothing may move, and Reset gives
+    the new key its rest (0.3.6 took a posed key as its own rest there, so the pose showed twice)."""
+    ob, empty, vertices = two_handle_grid()
+    if basis_at_bind:
+        ob.shape_key_add(name="Basis")
+    bpy.ops.object.detail_deform_bind()
+    rigid_motion(empty)
+    bpy.ops.object.detail_deform_update()
+    posed = positions(ob)
+    if not basis_at_bind:
+        ob.shape_key_add(name="Basis")
+    new_key = ob.shape_key_add(name="Added posed", from_mix=False)  # a copy of the posed Basis
+    new_key.value = 1.0
+    bpy.ops.object.detail_deform_update()  # nothing moved
+    np.testing.assert_allclose(evaluated_positions(ob), posed, atol=1e-5)
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_allclose(key_positions(new_key), vertices, atol=1e-5)
+    np.testing.assert_allclose(evaluated_positions(ob), vertices, atol=1e-5)
+
+
 def test_a_bake_plays_the_keys_at_their_animated_values(empty_scene, tmp_path):
     ob, empty, vertices, tip_key, middle_key = keyed_grid((0.0, 1.0))
     bpy.ops.object.detail_deform_bind()

@@ -325,6 +325,28 @@ def test_a_deleted_empty_sends_its_region_to_rest_and_says_so_in_the_panel(empty
     assert ob.detail_deform.message == ""
 
 
+def test_a_target_cleared_on_purpose_is_a_fixed_anchor_without_a_warning(empty_scene):
+    """Clearing a handle's Target field (the guide's fixed anchor) is no target gone: no warning, and
+    a Rebind after a deleted Empty ends its warning too (both stood until Unbind in 0.3.6)."""
+    ob, empty, vertices = two_handle_grid()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    ob.detail_deform.handles[1].empty = None
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert ob.detail_deform.message == ""
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)  # the tip held at rest
+    ob.detail_deform.handles[1].empty = empty
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # from where the Empty is now: no jump
+    np.testing.assert_allclose(positions(ob), vertices, atol=1e-5)
+    bpy.data.objects.remove(empty)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert "is gone" in ob.detail_deform.message
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert ob.detail_deform.message == ""
+
+
 @pytest.mark.parametrize("rotations", ["LINEAR", "RIGID"])
 def test_a_mirrored_empty_is_named_in_the_panel_under_linear_rotations(empty_scene, rotations):
     ob, empty, vertices = two_handle_grid()

@@ -81,6 +81,25 @@ def test_an_apply_after_a_change_that_wrote_nothing_does_not_jump(empty_scene, c
         np.testing.assert_allclose(world_positions(ob), vertices @ changed[:3, :3].T + changed[:3, 3], atol=1e-5)
 
 
+@pytest.mark.parametrize("rotations", ["LINEAR", "RIGID"])
+def test_a_detail_size_typed_by_hand_scales_with_an_applied_scale(empty_scene, rotations):
+    """A typed Detail Size is a length in the mesh's units: Apply Scale (x2) doubles it, as Auto's
+    would be, so the next Update shows what was shown (0.086 off on the Linear grid in 0.3.6)."""
+    ob, empty, _vertices = two_handle_grid()
+    ob.detail_deform.rotations = rotations
+    ob.detail_deform.detail_size = 0.3  # typed: Auto goes off
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    transform(ob, "scale")
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    shown = world_positions(ob)
+    apply(ob, "scale")
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    np.testing.assert_allclose(world_positions(ob), shown, atol=1e-4)
+    assert ob.detail_deform.detail_size == pytest.approx(0.6) and not ob.detail_deform.detail_size_auto
+
+
 @pytest.mark.parametrize("anchor", ["fixed", "with_empty"])
 @pytest.mark.parametrize("change", ["scale", "rotation", "origin"])
 def test_following_empties_parented_to_the_object_an_apply_changes_nothing(empty_scene, change, anchor):
