@@ -24,15 +24,18 @@ MAGIC = b"POINTCACHE2\0"
 class PC2Writer:
     """Write a PC2 file one sample at a time: ``with PC2Writer(path, n, start, samples) as w: w.write(P)``.
 
-    A writer closed before all ``n_samples`` were written (an error on the way) removes its file:
-    a cache on disk is always complete.
+    The samples go to a file beside ``path``, which replaces it once all ``n_samples`` are written;
+    a writer closed before that (an error on the way) removes it. So a cache on disk is always
+    complete, and a bake that fails leaves the last good one at ``path`` (a Mesh Cache modifier
+    playing it goes on playing it).
     """
 
     def __init__(self, path, n_points, start_frame, n_samples, sample_rate=1.0):
         self.path, self.n_points, self.n_samples = path, int(n_points), int(n_samples)
         self.written = 0
         header = np.array([(MAGIC, 1, self.n_points, start_frame, sample_rate, self.n_samples)], dtype=HEADER)
-        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._partial = f"{path}.{os.getpid()}.partial"
+        self._file = open(self._partial, "wb")  # noqa: SIM115 - closed in close()
         self._file.write(header.tobytes())
 
     def write(self, positions):
@@ -45,8 +48,10 @@ class PC2Writer:
 
     def close(self):
         self._file.close()
-        if self.written != self.n_samples:
-            os.remove(self.path)
+        if self.written == self.n_samples:
+            os.replace(self._partial, self.path)
+        else:
+            os.remove(self._partial)
 
     def __enter__(self):
         return self
