@@ -150,9 +150,6 @@ def _finish_bind(ob, request, deformer, evaluate):
     cache.forget_deleted(bpy.data.objects)
     cache.keep(ob, binding)
     settings.is_bound = True
-    # Every write from here on stores the keys' rests, so a key that has none yet was added since
-    # (posed or not): it rides from what it shows (``shape_keys``).
-    settings.keys_stored = True
     settings.vertex_count = len(mesh.vertices)
     settings.topology_hash = binding.fingerprint
     settings.handle_signature = binding.signature

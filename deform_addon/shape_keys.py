@@ -9,7 +9,8 @@ Mesh Cache modifier does in its Integrate mode). A key at rest is written exactl
 A key that shows something else than what the last write put there (added, renamed, sculpted or
 edited while the mesh was posed) is taken as the artist's: its rest becomes what it shows, carried
 back from the Basis shown to the rest. A bound mesh whose keys were never written (bound before keys
-rode along) holds every key's rest in the key itself.
+rode along) holds every key's rest in the key itself; a write to a mesh without keys counts as one
+that stored them all, so a key added later (posed or not) is the artist's.
 """
 
 import logging
@@ -52,12 +53,14 @@ def write(ob, positions):
     """
     mesh = ob.data
     keys = other_keys(mesh)
+    settings = ob.detail_deform
+    if not keys and settings.is_bound and not settings.keys_stored:
+        settings.keys_stored = True  # no key to hold its own rest: one added later (posed or not) is new
     rest = mesh_data.read_rest(mesh) if keys else None
     if rest is None or len(rest) != len(positions):
         _drop_rests_of_gone_keys(mesh, keys)
         mesh_data.write_positions(mesh, positions)
         return
-    settings = ob.detail_deform
     carrier = _carrier(mesh, rest)
     written = _written.setdefault(mesh.session_uid, {})
     shown = mesh_data.read_positions(mesh)
