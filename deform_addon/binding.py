@@ -130,7 +130,7 @@ def _finish_bind(ob, request, deformer, evaluate):
         relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
     if not request.stored:
         mesh_data.store_rest(mesh, request.rest)
-    mesh.detail_deform_owner = ob.name  # its Alt+D copies share the mesh, flagged bound too (``checks``)
+    mesh.detail_deform_owner = ob  # its Alt+D copies share the mesh, flagged bound too (``checks``)
     passed_over = take_new_bind_poses(ob, retake_unusable=True)
     # The core counts handles from 0 and knows nothing of groups: its sentence about handles with no
     # vertex is told by the panel's numbers and the groups' names instead.

@@ -115,13 +115,21 @@ def forget_shown(ob):
     """Note that ob's mesh no longer shows the last update, so the live paths write the next one."""
     binding = get(ob)
     if binding is not None:
-        binding.shown = None
+        _forget_shown(binding)
 
 
 def forget_everything_shown():
     """Note that no mesh may show its last update any more (after undo or redo restored the data)."""
     for binding in _bindings.values():
-        binding.shown = None
+        _forget_shown(binding)
+
+
+def _forget_shown(binding):
+    """The mesh no longer shows what the binding wrote: nor is what its worker was asked for shown (a
+    live path posts the handles' pose again, also where they did not move: Reset during Live Edit)."""
+    binding.shown = None
+    binding.posted = None
+    binding.final_posted = False
 
 
 def take_warnings(ob):

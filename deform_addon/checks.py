@@ -47,9 +47,9 @@ def other_bound_users(ob):
     """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest).
 
     An Alt+D copy of a bound object copies its settings, bound too, though it was never bound. The
-    mesh names the object whose Bind it holds (``Mesh.detail_deform_owner``): that one's copies do
-    not count against it, and it alone counts against them. Without that name (a file of 0.3.6 or
-    older, or the bound object renamed since), every other object flagged bound counts.
+    mesh points to the object whose Bind it holds (``Mesh.detail_deform_owner``, which follows a
+    rename): that one's copies do not count against it, and it alone counts against them. Without
+    it (a file of 0.3.6 or older), every other object flagged bound counts.
     """
     mesh = ob.data
     if mesh.users < 2:
@@ -57,9 +57,9 @@ def other_bound_users(ob):
     users = (other for other in bpy.data.objects if other.data == mesh and other != ob)
     flagged = [other for other in users if other.detail_deform.is_bound]
     owner = mesh.detail_deform_owner
-    if not flagged or (owner == ob.name and ob.detail_deform.is_bound):
+    if not flagged or (owner == ob and ob.detail_deform.is_bound):
         return []
-    return [other for other in flagged if other.name == owner] or flagged
+    return [other for other in flagged if other == owner] or flagged
 
 
 def check_mesh_not_bound_elsewhere(ob):

@@ -13,6 +13,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import beside, cache, follow_empties, shape_keys, space
+from .binding import stop_saying_preparing
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,9 @@ def _on_load_pre(*_args):
 
 @persistent
 def _on_load_post(*_args):
+    for ob in bpy.data.objects:  # a line saved while a preparation ran: none runs in this file yet
+        if ob.type == "MESH":
+            stop_saying_preparing(ob)
     scene = bpy.context.scene
     if scene is not None:
         follow_empties.prepare_followers(scene)

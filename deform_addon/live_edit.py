@@ -43,11 +43,15 @@ class LiveSession:
         self.warnings = []
 
     def object(self):
-        """Return the session's object, or None if it was deleted, renamed away or the file changed."""
+        """Return the session's object (also renamed since), or None if it was deleted or the file changed."""
         if self.generation != handlers.file_generation():
             return None
         ob = bpy.data.objects.get(self.object_name)
-        return ob if ob is not None and ob.session_uid == self.session_uid else None
+        if ob is None or ob.session_uid != self.session_uid:
+            ob = next((other for other in bpy.data.objects if other.session_uid == self.session_uid), None)
+            if ob is not None:
+                self.object_name = ob.name
+        return ob
 
     def tick(self):
         """Update the mesh if a handle moved; return "updated", "idle" or why the session must end."""

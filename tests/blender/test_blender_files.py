@@ -320,3 +320,17 @@ def test_a_rebuild_read_from_faces_changed_since_is_not_taken_over(empty_scene, 
         glue.binding.ensure_binding(ob, wait=False)
     assert glue.cache.get(ob) is None and glue.cache.preparation(ob) is None
     np.testing.assert_array_equal(positions(ob), saved)
+
+
+def test_a_preparing_line_saved_with_the_file_is_gone_when_no_preparation_runs(empty_scene, glue, tmp_path):
+    """Blender 5.1 and later save a file opened a moment ago with the panel's "Preparing the binding
+    of ..." line (its rebuild runs beside); opened where none starts (background 4.2 to 5.0), the line
+    stood with nothing under way."""
+    ob, _empty, _vertices = two_handle_grid()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    ob.detail_deform.message = glue.binding.preparing_sentence(ob)  # as a file saved meanwhile holds it
+    path = str(tmp_path / "preparing.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.data.objects["Grid"]
+    assert ob.detail_deform.message == ""  # it does not follow its Empties: nothing prepares it

@@ -259,6 +259,44 @@ def test_session_ends_cleanly_when_the_object_is_deleted(scene_with_handle, glue
     session.cancel()  # nothing to restore, no error
 
 
+def test_a_renamed_object_keeps_its_session_and_cancel_restores_it(scene_with_handle, glue):
+    """Renaming the object while Live Edit runs (F2) is no deletion: 0.3.6 ended the session saying it
+    was gone, and Esc could no longer restore the shape from before."""
+    ob, empty, _vertices = scene_with_handle
+    ob.detail_deform.rotations = "LINEAR"
+    session = glue.live_edit.LiveSession(ob)
+    tick_until_updated(session)
+    move(empty, 0.4)
+    tick_until_updated(session)
+    ob.name = "Grid renamed"
+    move(empty, 0.1)
+    assert session.tick() == "updated"
+    session.cancel()
+    np.testing.assert_array_equal(positions(ob), session.before)
+
+
+@pytest.mark.parametrize("rotations", ["LINEAR", "RIGID"])
+def test_reset_during_live_edit_shows_the_pose_again_with_either_rotations(scene_with_handle, glue, rotations):
+    """Reset while Live Edit runs: the session follows the Empties, so the pose comes back. With Rigid
+    and nothing left to compute, 0.3.6 left the mesh at rest until the Empty moved again."""
+    ob, empty, vertices = scene_with_handle
+    ob.detail_deform.rotations = rotations
+    session = glue.live_edit.LiveSession(ob)
+    now = [100.0]
+    session.clock = lambda: now[0]
+    tick_until_updated(session)
+    move(empty, 0.4)
+    session.tick()
+    settle(session, now, glue)
+    posed = positions(ob)
+    assert posed[:, 2].max() > vertices[:, 2].max() + 0.3
+    assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    session.tick()
+    settle(session, now, glue)
+    np.testing.assert_allclose(positions(ob), posed, atol=1e-6)
+
+
 def test_session_ends_on_edit_mode(scene_with_handle, glue):
     ob, _empty, _vertices = scene_with_handle
     session = glue.live_edit.LiveSession(ob)

@@ -266,10 +266,10 @@ def test_a_linked_duplicate_never_takes_the_rest_shape_away(empty_scene, glue):
 
 
 def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens(empty_scene, glue, tmp_path):
-    """A farm renders a file where a bound, following mesh was Alt+D duplicated: the copy (flagged
-    bound, never bound) used to make the original's rebuild refuse, which switched its Follow Empties
-    off at the first frame, so the render showed the mesh at rest."""
-    ob, empty, _vertices = two_handle_grid()
+    """A farm renders a file where a bound, following mesh was Alt+D duplicated (and renamed since):
+    the copy (flagged bound, never bound) used to make the original's rebuild refuse, which switched
+    its Follow Empties off at the first frame, so the render showed the mesh at rest."""
+    ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
     ob.detail_deform.follow_empties = True
     scene = bpy.context.scene
@@ -279,6 +279,7 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     twin = ob.copy()  # what Alt+D makes
     scene.collection.objects.link(twin)
     twin.location.x += 3.0
+    ob.name = "Hero"  # renamed after the copy was made: the mesh still knows its bound object
     scene.frame_set(10)
     at_ten = positions(ob)
     assert at_ten[:, 2].max() > 0.5  # the tip followed the Empty up
@@ -286,7 +287,7 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     path = str(tmp_path / "twins.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
-    scene, ob, twin = bpy.context.scene, bpy.data.objects["Grid"], bpy.data.objects["Grid.001"]
+    scene, ob, twin = bpy.context.scene, bpy.data.objects["Hero"], bpy.data.objects["Grid.001"]
     scene.frame_set(10)
     np.testing.assert_allclose(positions(ob), at_ten, atol=1e-6)
     assert ob.detail_deform.follow_empties and not ob.detail_deform.message
@@ -294,8 +295,12 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     activate(ob)
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # a Rebind of the original too
     activate(twin)
-    with pytest.raises(RuntimeError, match="shares its mesh with Grid, which is bound"):
+    with pytest.raises(RuntimeError, match="shares its mesh with Hero, which is bound"):
         bpy.ops.object.detail_deform_update()
+    activate(ob)
+    assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}  # the copy holds nothing back
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    assert glue.mesh_data.read_rest(ob.data) is None
 
 
 # --------------------------------------------------- 4: Apply Scale / Rotation, Set Origin
