@@ -19,6 +19,7 @@ from .core import ROTATIONS, STAGES, Deformer
 from .core.handle_files import read_def, read_handles, read_sel, survey_handles, survey_transforms
 from .core.mesh_io import mesh_format, read_mesh, write_mesh
 from .core.smooth_rest import DEFAULT_DETAIL_EDGES, default_detail_size
+from .core.validation import check_measurable, check_mesh
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +132,9 @@ def _run(args):
     vertices, triangles = read_mesh(args.mesh)
     handle_ids, transforms, notes = _handles(args, len(vertices))
     started = time.perf_counter()
+    if args.detail_size == "auto":
+        vertices, triangles = check_mesh(vertices, triangles)  # its sentences before the size measures the mesh
+        check_measurable(vertices)
     detail_size = default_detail_size(vertices, triangles) if args.detail_size == "auto" else args.detail_size
     deformer = Deformer(vertices, triangles, handle_ids, detail_size=detail_size, rotations=args.rotations)
     bind_ms = 1e3 * (time.perf_counter() - started)

@@ -45,7 +45,7 @@ from .rotations import blended_rotations, quaternion_product
 from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
-from .validation import check_handle_ids, check_mesh, check_out, check_transforms
+from .validation import check_handle_ids, check_measurable, check_mesh, check_out, check_transforms
 
 #: The surfaces a deformer can give, in the order of the method (the add-on's stages are these in capitals).
 STAGES = ("rest", "smooth", "smooth_deformed", "result")
@@ -161,6 +161,7 @@ class Deformer:
         if not 0.0 <= self.rigid_smoothness < 1.0:
             raise ValueError(f"The rigid smoothness must be at least 0 and below 1, not {rigid_smoothness}.")
         self._rest, self.triangles = check_mesh(vertices, triangles)
+        check_measurable(self._rest)
         self._rest.flags.writeable = False
         self._rest_t = np.ascontiguousarray(self._rest.T)
         self.timings = {}

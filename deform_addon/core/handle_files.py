@@ -124,6 +124,10 @@ def read_handles(path, n_vertices):
         raise fail("it is not UTF-8 text") from None
     except json.JSONDecodeError as error:
         raise fail(f"it is not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})") from None
+    except RecursionError:
+        raise fail("its lists or objects nest too deeply to read") from None
+    except ValueError:  # Python's limit on the digits of a whole number
+        raise fail("it holds a number with too many digits") from None
     if not isinstance(content, dict) or "handle_ids" not in content:
         raise fail('it must hold a JSON object with the key "handle_ids"')
     unknown = sorted(set(content) - set(_JSON_KEYS))

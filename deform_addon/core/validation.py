@@ -7,6 +7,10 @@ that says what is wrong.
 
 import numpy as np
 
+#: The largest coordinate a mesh may have: areas (squared lengths) are squared again in the cotangent
+#: weights and the mass, and float64 overflows near 1e308 (Blender's float32 meshes stay below 3.4e38).
+LARGEST_COORDINATE = 1e60
+
 
 def check_mesh(vertices, triangles):
     """Return the mesh as C-contiguous ``(n, 3)`` float64 vertices and ``(m, 3)`` int64 triangles.
@@ -35,6 +39,17 @@ def check_mesh(vertices, triangles):
     if F.min() < 0 or F.max() >= V.shape[0]:
         raise ValueError(f"Triangle indices must lie in [0, {V.shape[0] - 1}], found {int(F.min())} to {int(F.max())}.")
     return V, F
+
+
+def check_measurable(vertices):
+    """Raise ``ValueError`` if the ``(n, 3)`` float64 coordinates go beyond ``LARGEST_COORDINATE``
+    (the mesh's lengths, areas and masses would overflow; a file may still hold them)."""
+    largest = float(np.abs(vertices).max())
+    if largest > LARGEST_COORDINATE:
+        raise ValueError(
+            f"The mesh's coordinates reach {largest:.3g}, beyond {LARGEST_COORDINATE:.0e}: the method squares areas, "
+            "which overflow there; scale the mesh down."
+        )
 
 
 def check_handle_ids(handle_ids, n_vertices, n_handles=None):

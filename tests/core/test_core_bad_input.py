@@ -101,6 +101,7 @@ def test_non_manifold_edge_and_ngon_fans_are_fine(woody, options):
         (lambda V, F, ids: (V, np.vstack([F, [[0, 1, -1]]]), ids), "Triangle indices must lie in"),
         (lambda V, F, ids: (np.vstack([V[:-1], [[np.nan, 0, 0]]]), F, ids), "NaN or infinite"),
         (lambda V, F, ids: (np.vstack([V[:-1], [[np.inf, 0, 0]]]), F, ids), "NaN or infinite"),
+        (lambda V, F, ids: (V * 1e200, F, ids), "The mesh's coordinates reach .* beyond 1e\\+60"),
         (lambda V, F, ids: (V[:, :2], F, ids), r"\(n, 3\)"),
         (lambda V, F, ids: (V, F[:, :2], ids), r"\(m, 3\)"),
         (lambda V, F, ids: (V, F + 0.5, ids), "whole numbers"),

@@ -96,6 +96,8 @@ IDENTITY = np.eye(4).tolist()
     [
         ("{not json", "it is not valid JSON (Expecting property name"),
         ("[1, 2]", 'a JSON object with the key "handle_ids"'),
+        ("[" * 100_000 + "]" * 100_000, "its lists or objects nest too deeply to read"),
+        ('{"handle_ids": [' + "1" * 5000 + "]}", "it holds a number with too many digits"),
         ({"handle_ids": [0, -1], "transform": []}, "unknown key 'transform'"),
         ({"handle_ids": [0, -1, 0]}, '"handle_ids" has 3 entries, but the mesh has 2 vertices'),
         ({"handle_ids": [0, True]}, "a list of whole numbers"),

@@ -265,6 +265,34 @@ BAD_FILES = {
         "announces 2 face entries but only 1 follow",
     ),
     "ply truncated binary": ("a.ply", binary_ply("<", QUAD_AND_TRIANGLE, [[0, 1, 2, 3], [1, 4, 2]])[:-3], "truncated"),
+    "off claims more than memory": (  # refused before any array of the claimed size (a farm node's memory)
+        "a.off",
+        "OFF\n99999999999 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+        "announces 99999999999 vertices but only 4 follow",
+    ),
+    "ply ascii claims more than memory": (
+        "a.ply",
+        "ply\nformat ascii 1.0\nelement vertex 4000000000\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+        "announces 4000000000 vertex entries but only 4 follow",
+    ),
+    "ply binary claims more than memory": (
+        "a.ply",
+        binary_ply("<", QUAD_AND_TRIANGLE, [[0, 1, 2], [1, 4, 2]]).replace(b"face 2", b"face 4000000000"),
+        "the data ends inside the face entries",
+    ),
+    "ply list length of type float": (
+        "a.ply",
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list float int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+        "a list's length is a whole number",
+    ),
+    "ply index far beyond range": (
+        "a.ply",
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar double vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 1e300\n",
+        "face 0 refers to vertex 1e+300",
+    ),
     "ply binary index out of range": (
         "a.ply",
         binary_ply(">", QUAD_AND_TRIANGLE, [[0, 1, 2], [1, 4, 5]]),

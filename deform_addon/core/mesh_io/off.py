@@ -31,12 +31,14 @@ def read(data, fail):
         raise fail("it has no vertices")
     if n_faces <= 0:
         raise fail("it has no faces")
-    vertex_lines = np.arange(counts_line + 1, counts_line + 1 + n_vertices)
-    face_lines = np.arange(vertex_lines[-1] + 1, vertex_lines[-1] + 1 + n_faces)
-    for what, wanted in (("vertices", vertex_lines), ("faces", face_lines)):
-        if len(lines) <= wanted[-1]:
-            found = max(len(lines) - wanted[0], 0)
-            raise fail(f"it is truncated, the header announces {len(wanted)} {what} but only {found} follow")
+    # The counts are checked against the lines first: a header may claim more than memory holds.
+    first_vertex, first_face = counts_line + 1, counts_line + 1 + n_vertices
+    for what, first, count in (("vertices", first_vertex, n_vertices), ("faces", first_face, n_faces)):
+        if len(lines) < first + count:
+            found = max(len(lines) - first, 0)
+            raise fail(f"it is truncated, the header announces {count} {what} but only {found} follow")
+    vertex_lines = np.arange(first_vertex, first_face)
+    face_lines = np.arange(first_face, first_face + n_faces)
 
     xyz = lines.numbers(lines.columns(vertex_lines, 3, "a vertex (x y z)"), np.float64, "a coordinate")
     vertices = checked_vertices(xyz, lines.place(vertex_lines), fail)

@@ -59,6 +59,9 @@ def _ply_header(data, fail):
             and words[2] in _PLY_TYPES
             and words[3] in _PLY_TYPES
         ):
+            if _PLY_TYPES[words[2]].startswith("f"):
+                kind = f"the list {words[4]} a length of type {words[2]}"
+                raise fail(f"header line {number} gives {kind}; a list's length is a whole number")
             elements[-1].properties.append((words[4], _PLY_TYPES[words[3]], _PLY_TYPES[words[2]]))
         else:
             raise fail(f"header line {number} is not a PLY header line: {shown_token(line.strip())}")
@@ -99,7 +102,7 @@ def read(data, fail):
     corners, sizes = values["corners"]
     if not np.array_equal(corners, np.round(corners)):
         raise fail("its face corners are not whole numbers")
-    return vertices, checked_triangles(corners.astype(np.int64), sizes, len(vertices), lambda f: f"face {f}", fail)
+    return vertices, checked_triangles(corners, sizes, len(vertices), lambda f: f"face {f}", fail)  # range, then int
 
 
 def _ply_ascii_values(body, elements, order, wanted, fail):
@@ -111,13 +114,13 @@ def _ply_ascii_values(body, elements, order, wanted, fail):
     lines = TextLines(decode_text(body, fail), fail)
     values, next_line = {}, 0
     for e, element in enumerate(elements):
-        rows = np.arange(next_line, next_line + element.count)
-        next_line += element.count
-        if next_line > len(lines):
-            found = max(len(lines) - int(rows[0]), 0)
+        if next_line + element.count > len(lines):  # before any array of that size: a header may claim more than memory
+            found = max(len(lines) - next_line, 0)
             raise fail(
                 f"it is truncated, the header announces {element.count} {element.name} entries but only {found} follow"
             )
+        rows = np.arange(next_line, next_line + element.count)
+        next_line += element.count
         if not any(key[0] == e for key in wanted):
             continue
         column = np.zeros(element.count, dtype=np.int64)  # where the next property starts on each line
@@ -164,6 +167,9 @@ def _ply_binary_layout(body, offset, element, order, fail):
     if count == 0:
         nothing = np.zeros((0, len(element.properties)), np.int64)
         return nothing, nothing, offset
+    smallest = sum(np.dtype(count_code or type_code).itemsize for _, type_code, count_code in element.properties)
+    if offset + smallest * count > len(body):  # before any array of that size: a header may claim more than memory
+        raise fail(f"it is truncated, the data ends inside the {element.name} entries")
     first_starts, first_lengths, end = _ply_binary_walk(body, offset, element, order, 1, fail)
     entry_size = end - offset
     starts = first_starts + entry_size * np.arange(count)[:, None]
