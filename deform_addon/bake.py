@@ -4,6 +4,8 @@ The file plays the deformation without the extension (a render farm, an exporter
 Basis of each frame; on a mesh with shape keys the modifier's Integrate mode carries the keys along.
 """
 
+import os
+
 import bpy
 import numpy as np
 
@@ -32,6 +34,11 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     if not filepath:
         raise ValueError("Choose the file to bake into (a .pc2 point cache).")
     path = absolute_path(filepath)
+    player = _other_player(ob, path)
+    if player is not None:
+        raise ValueError(
+            f"The Mesh Cache modifier of {player.name} plays {filepath}: bake {ob.name} into another file."
+        )
     if frame_end < frame_start:
         raise ValueError(f"The last frame to bake ({frame_end}) comes before the first ({frame_start}).")
     scene = bpy.context.scene
@@ -65,6 +72,20 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
         ob.detail_deform.follow_empties = False
         reset(ob)
     return path
+
+
+def _other_player(ob, path):
+    """Return an object other than ob whose Mesh Cache modifier plays the file at ``path``, or None
+    (a bake into it would replace that object's motion; two names such as Arm.L and Arm_L give the
+    same default file)."""
+    wanted = os.path.normcase(os.path.abspath(path))
+    for other in bpy.data.objects:
+        for modifier in other.modifiers if other != ob else ():
+            if modifier.type == "MESH_CACHE" and modifier.filepath:
+                played = bpy.path.abspath(modifier.filepath, library=other.library)
+                if os.path.normcase(os.path.abspath(played)) == wanted:
+                    return other
+    return None
 
 
 def _add_cache_modifier(ob, filepath, frame_start, integrate):

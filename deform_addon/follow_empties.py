@@ -9,6 +9,7 @@ full result on the spot. When a file is opened, the followers' bindings are rebu
 Python 3.11 (Blender 4.2 to 5.0) binds on the spot instead (``beside``).
 """
 
+import logging
 import time
 
 import bpy
@@ -27,6 +28,11 @@ POLL_SECONDS = 0.05
 
 #: When the followers' handles last moved: one policy for every object that follows.
 _settling = Settling()
+
+log = logging.getLogger(__name__)
+
+#: (instancer, object) names already told of (``_tell_instanced_followers``), per file.
+_told_instanced = set()
 
 
 def follow_empties_switched(ob, context):
@@ -124,6 +130,7 @@ def update_followers(scene, depsgraph=None, preview=False):
     about, shows in the object's panel, and that object stops following.
     """
     now = clock()
+    _tell_instanced_followers(scene)
     for ob in _followers(scene):
         settings = ob.detail_deform
         try:
@@ -141,6 +148,39 @@ def update_followers(scene, depsgraph=None, preview=False):
             bpy.app.timers.register(settle, first_interval=_settling.seconds_to_rest(now))
         elif _any_pending(scene):  # a binding rebuilt beside the main thread: written once it is ready
             bpy.app.timers.register(settle, first_interval=POLL_SECONDS)
+
+
+def _tell_instanced_followers(scene):
+    """Say once, in the console, which followers in scene are inside a collection instance.
+
+    Such an object is not in the scene (only its instance is), and its mesh is the collection's, usually
+    linked from a library: nothing can write its deformation here, and its panel cannot say so. A
+    farm's log then tells why a linked character stands still.
+    """
+    for instancer in scene.objects:
+        collection = instancer.instance_collection if instancer.instance_type == "COLLECTION" else None
+        if collection is None:
+            continue
+        for ob in collection.all_objects:
+            key = (instancer.name, ob.name)
+            if ob.type != "MESH" or not ob.detail_deform.follow_empties or key in _told_instanced:
+                continue
+            _told_instanced.add(key)
+            log.warning(
+                "Detail Deform: %s follows its Empties, but it is inside the collection %s, which %s instances, "
+                "and an object in a collection instance is not deformed: append the collection instead of linking "
+                "it, or make a library override of %s (Object > Library Override > Make) and then make the mesh "
+                "local (Object > Relation > Make Local > Selected Objects and Data).",
+                ob.name,
+                collection.name,
+                instancer.name,
+                instancer.name,
+            )
+
+
+def forget_told():
+    """Another file was loaded: its collection instances are told of anew."""
+    _told_instanced.clear()
 
 
 def settle():

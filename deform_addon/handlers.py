@@ -72,6 +72,7 @@ def _on_load_pre(*_args):
     _file_generation[0] += 1
     cache.forget_all()
     shape_keys.forget_all()
+    follow_empties.forget_told()
 
 
 @persistent

@@ -167,6 +167,14 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
         bpy.ops.object.detail_deform_bake(filepath="//grid.pc2", frame_start=1, frame_end=3)
     with pytest.raises(RuntimeError, match="Save the .blend first"):  # not a file where Blender was started
         bpy.ops.object.detail_deform_import_handles(filepath="//handles.json")
+    played = tmp_path / "played.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(played), frame_start=1, frame_end=3) == {"FINISHED"}
+    kept = played.read_bytes()
+    other, _other_empty, _ = two_handle_grid("Other")
+    bpy.ops.object.detail_deform_bind()
+    with pytest.raises(RuntimeError, match=f"The Mesh Cache modifier of Grid plays {played}: bake Other into another"):
+        bpy.ops.object.detail_deform_bake(filepath=str(played), frame_start=1, frame_end=3)
+    assert played.read_bytes() == kept and not len(other.modifiers)
     with pytest.raises(RuntimeError, match="comes before the first"):
         bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
     with pytest.raises(RuntimeError, match="Cannot write the bake"):
@@ -494,6 +502,35 @@ def test_a_linked_mesh_under_a_library_override_refuses_every_operator(empty_sce
             operator(**arguments)
     np.testing.assert_array_equal(positions(override), vertices.astype(np.float32))
     assert override.detail_deform.is_bound and not cache.exists()
+
+
+def test_a_follower_linked_in_a_collection_instance_says_in_the_console_why_it_stands_still(
+    empty_scene, tmp_path, caplog
+):
+    """File > Link instances a collection by default: its objects are not in the shot's scene and their
+    meshes are the library's, so nothing deforms them; 0.3.6 said nothing, and a farm's render of the
+    character stood still."""
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = True
+    character = bpy.data.collections.new("Character")
+    for member in (ob, empty):
+        character.objects.link(member)
+        bpy.context.scene.collection.objects.unlink(member)
+    bpy.context.scene.collection.children.link(character)
+    library = str(tmp_path / "asset.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=library)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(library, link=True) as (_source, target):
+        target.collections = ["Character"]
+    instancer = bpy.data.objects.new("Shot character", None)
+    instancer.instance_type, instancer.instance_collection = "COLLECTION", target.collections[0]
+    bpy.context.scene.collection.objects.link(instancer)
+    with caplog.at_level("WARNING"):
+        for frame in (1, 2, 3):
+            bpy.context.scene.frame_set(frame)
+    told = [text for text in caplog.messages if "collection instance is not deformed" in text]
+    assert len(told) == 1 and "Grid follows its Empties" in told[0] and "Shot character" in told[0]
 
 
 # ------------------------------------------------------------- 13: messages on the live paths
