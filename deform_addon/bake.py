@@ -44,11 +44,14 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     scene = bpy.context.scene
     frame_before = (scene.frame_current, scene.frame_subframe)
     frames = range(frame_start, frame_end + 1)
-    rotations = enums.rotations(ob.detail_deform)
     try:
         with PC2Writer(path, len(ob.data.vertices), frame_start, len(frames)) as cache:
             for done, frame in enumerate(frames, start=1):
                 scene.frame_set(frame)
+                # The frame's settings, as Follow Empties reads them: keyframed Rotations or Detail Size
+                # (a changed size rebinds) play as they would.
+                binding = ensure_binding(ob)
+                rotations = enums.rotations(ob.detail_deform)
                 transforms = handle_transforms(ob, bpy.context.evaluated_depsgraph_get())
                 positions = stage_positions(binding, "result", transforms, rotations)
                 if not np.isfinite(positions).all():

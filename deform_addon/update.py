@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 
 from . import cache, enums, shape_keys
-from .binding import ensure_binding
+from .binding import detail_setting, ensure_binding
 from .messages import tell, tell_warnings
 from .poses import handle_transforms, mirrored
 from .space import remember_space, watch
@@ -124,6 +124,8 @@ def _shows(ob, transforms, rotations):
     if binding is None or binding.shown is None or transforms is None or ob.mode == "EDIT":
         return False
     if binding.stamp != ob.detail_deform.bind_stamp:  # undone or redone since
+        return False
+    if binding.detail_setting != detail_setting(ob.detail_deform):  # a keyframed Detail Size: it rebinds
         return False
     shown_stage, shown_transforms, shown_rotations = binding.shown
     return (

@@ -154,6 +154,35 @@ def test_bake_writes_a_pc2_that_a_mesh_cache_modifier_plays_back(empty_scene, tm
         np.testing.assert_allclose(evaluated_positions(ob), followed[frame], atol=1e-6)
 
 
+@pytest.mark.parametrize("animated", ["rotations", "detail_size"])
+def test_a_bake_plays_keyframed_rotations_and_detail_size_as_follow_empties_shows_them(empty_scene, tmp_path, animated):
+    """0.3.6's bake read both once, at the frame it started on: frames keyed otherwise were baked
+    0.15 off (Rotations) and 0.045 off (a Detail Size keyed from 0.05 to 0.4) what Follow Empties shows."""
+    from deform_addon.core.point_cache import read_pc2
+
+    ob, empty, _vertices = two_handle_grid()
+    settings = ob.detail_deform
+    settings.rotations = "LINEAR"
+    bpy.ops.object.detail_deform_bind()
+    for frame, lift, rotations, size in ((1, 0.0, "LINEAR", 0.05), (3, 0.8, "LINEAR", 0.1), (4, 0.8, "RIGID", 0.2)):
+        empty.location.z = empty.rotation_euler.y = lift
+        empty.keyframe_insert("location", frame=frame)
+        empty.keyframe_insert("rotation_euler", frame=frame)
+        if animated == "rotations":
+            settings.rotations = rotations
+        else:
+            settings.detail_size = size
+        ob.keyframe_insert(f"detail_deform.{animated}", frame=frame)
+    followed = followed_frames(ob, range(1, 6))
+    settings.follow_empties = False
+    bpy.context.scene.frame_set(5)  # a bake started elsewhere than at its first frame
+    path = tmp_path / "keyed.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=1, frame_end=5) == {"FINISHED"}
+    _header, samples = read_pc2(path)
+    for index, frame in enumerate(range(1, 6)):
+        np.testing.assert_allclose(samples[index], followed[frame], atol=1e-6)
+
+
 def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
     ob, empty, _vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
