@@ -11,6 +11,7 @@ import threading
 import time
 import uuid
 import weakref
+import zlib
 
 import bpy
 import numpy as np
@@ -82,6 +83,7 @@ class _BindRequest:
             raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
         self._triangles = triangles
         self.weights, self.problems = handle_weights(ob)
+        self.weights_hash = f"{zlib.crc32(np.ascontiguousarray(self.weights)):08x}"
         self.group_names = [item.vertex_group for item in settings.handles]
         self.name = ob.name
         self._detail_size = None if settings.detail_size_auto else settings.detail_size
@@ -121,6 +123,13 @@ class _BindRequest:
         return self.topology.same_as(ob.data)
 
 
+#: What a rebuilt binding (a reopened file, an undo) says when the groups' weights are not those of its Bind.
+WEIGHTS_CHANGED = (
+    "The weights of the handles' vertex groups changed since the last Bind (a change that needs a new Bind): "
+    "the binding was rebuilt with the weights as they are now."
+)
+
+
 def _finish_bind(ob, request, deformer, evaluate):
     """Store what a bind of ob made (``request`` and its ``deformer``); return the new ``cache.Binding``."""
     mesh, settings = ob.data, ob.detail_deform
@@ -137,6 +146,9 @@ def _finish_bind(ob, request, deformer, evaluate):
     unheld = unheld_handles(request.group_names, request.weights, request.layout.blend_handles, deformer.empty_handles)
     told_by_core = handles_without_vertex_warning(deformer.empty_handles)
     warnings = request.problems + unheld + passed_over + [w for w in deformer.warnings if w != told_by_core]
+    if not evaluate and settings.weights_hash not in ("", request.weights_hash):  # rebuilt, not a Bind
+        warnings.append(WEIGHTS_CHANGED)
+    settings.weights_hash = request.weights_hash
     settings.bind_stamp = uuid.uuid4().hex
     binding = cache.Binding(
         deformer,

@@ -86,7 +86,9 @@ def import_handles(ob, path, def_path=None):
         handles = [("fixed", np.flatnonzero(labels == 0), np.eye(4), False)]
         handles.append(("handle", np.flatnonzero(labels == 2), pose, True))
 
-    rest = mesh_data.read_positions(ob.data)
+    # The file's motions are of the rest shape: on a bound mesh the stored one, whatever pose it shows.
+    stored = mesh_data.read_rest(ob.data) if ob.detail_deform.is_bound else None
+    rest = stored if stored is not None and len(stored) == n else mesh_data.read_positions(ob.data)
     world = ob.matrix_world.copy()
     for name, indices, transform, has_empty in handles:
         if not len(indices):

@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from . import cache, handles, relations
+from . import cache, handles, mesh_data, relations
 from .bake import bake
 from .binding import bind
 from .messages import tell
@@ -207,10 +207,13 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
         bpy.ops.object.mode_set(mode="OBJECT")
         try:
             indices = np.flatnonzero(selected)
-            item = handles.new_handle(ob, f"Handle {number}", indices, with_empty=armature is None)
+            # Read before the new target exists: assigning it evaluates the scene, and Follow Empties
+            # may then write the mesh with the new handle unmoved (its region back at rest).
+            shown = mesh_data.read_positions(ob.data).copy()
+            item = handles.new_handle(ob, f"Handle {number}", indices, with_empty=armature is None, positions=shown)
             if armature is not None:
                 item.empty, item.bone = armature, bone
-            pose_new_handle(ob, item, item.empty, indices)  # on a posed mesh: stay where shown
+            pose_new_handle(ob, item, item.empty, indices, shown)  # on a posed mesh: stay where shown
             ob.detail_deform.active_handle_index = len(ob.detail_deform.handles) - 1
         finally:
             bpy.ops.object.mode_set(mode="EDIT")

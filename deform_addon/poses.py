@@ -164,11 +164,12 @@ def mirrored(ob, transforms, rotations):
     )
 
 
-def pose_new_handle(ob, item, empty, indices):
+def pose_new_handle(ob, item, empty, indices, shown=None):
     """Give a handle added on a posed, bound ob the bind pose that keeps its region where it shows.
 
     indices: the region's vertices; empty: its target (``item.empty``, an Empty or an Armature whose
-    bone ``item.bone`` names). The rigid motion that best maps their stored rest onto where they are
+    bone ``item.bone`` names); shown: the ``(n, 3)`` positions shown when the handle was made (the
+    mesh's now by default). The rigid motion that best maps their stored rest onto where they are
     shown (``core.motion.fit_rigid_motion``) becomes the handle's motion with the target where it is
     now, so the next update neither snaps the region back to rest nor leaves the target away from it.
     Does nothing on an unbound object or one whose rest no longer fits.
@@ -179,7 +180,8 @@ def pose_new_handle(ob, item, empty, indices):
     current = target_world(item)
     if current is None or not invertible(current):
         return
-    motion = fit_rigid_motion(rest[indices], mesh_data.read_positions(ob.data)[indices])
+    shown = mesh_data.read_positions(ob.data) if shown is None else shown
+    motion = fit_rigid_motion(rest[indices], shown[indices])
     world = world_matrix(ob)
     empty_world = world @ np.linalg.inv(motion) @ inverted(world, ob.name) @ current
     take_bind_pose(item, empty, world, empty_world)

@@ -123,6 +123,7 @@ class DetailDeformSettings(bpy.types.PropertyGroup):
     topology_hash: StringProperty(name="Topology", description="Fingerprint of the faces at bind")
     handle_count: IntProperty(name="Handles", description="Handles at bind")
     handle_signature: StringProperty(description="Vertex groups of the handles at bind")
+    weights_hash: StringProperty(description="Checksum of the handles' group weights at bind")
     message: StringProperty(
         name="Message", description="What the live paths (Follow Empties, the stage) last had to say"
     )

@@ -334,3 +334,27 @@ def test_a_preparing_line_saved_with_the_file_is_gone_when_no_preparation_runs(e
     bpy.ops.wm.open_mainfile(filepath=path)
     ob = bpy.data.objects["Grid"]
     assert ob.detail_deform.message == ""  # it does not follow its Empties: nothing prepares it
+
+
+def test_a_reopened_file_whose_group_weights_changed_since_bind_says_so(empty_scene, tmp_path, capfd):
+    """Weights changed inside a group wait for a new Bind in the session; a reopened file rebuilds the
+    binding from them, so its result changes (0.07 on this grid): it now says why, and only then."""
+    ob, empty, vertices = two_handle_grid()
+    middle = np.flatnonzero(np.abs(vertices[:, 0]) < 0.15)
+    add_handle(ob, "middle", middle)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    path = str(tmp_path / "weights.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    activate(bpy.data.objects["Grid"])
+    capfd.readouterr()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert "changed since the last Bind" not in capfd.readouterr().out  # the same weights: nothing to say
+    ob = bpy.data.objects["Grid"]
+    ob.vertex_groups["middle"].remove(middle[: len(middle) // 2].tolist())
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    activate(bpy.data.objects["Grid"])
+    capfd.readouterr()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert "The weights of the handles' vertex groups changed since the last Bind" in capfd.readouterr().out

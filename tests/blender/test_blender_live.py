@@ -41,6 +41,17 @@ def worker_of(ob, glue):
     return glue.binding.ensure_binding(ob).rigid_worker
 
 
+def dragged_session(ob, empty, lift, glue):
+    """Start Live Edit on ob with a test clock, lift the Empty and tick once; return (session, [now])."""
+    session = glue.live_edit.LiveSession(ob)
+    now = [100.0]
+    session.clock = lambda: now[0]
+    tick_until_updated(session)
+    move(empty, lift)
+    session.tick()
+    return session, now
+
+
 def settle(session, now, glue):
     """Let the handles rest, and tick until the full Rigid result computed beside the tick is shown."""
     now[0] += glue.live_policy.SETTLE_SECONDS
@@ -281,12 +292,7 @@ def test_reset_during_live_edit_shows_the_pose_again_with_either_rotations(scene
     and nothing left to compute, 0.3.6 left the mesh at rest until the Empty moved again."""
     ob, empty, vertices = scene_with_handle
     ob.detail_deform.rotations = rotations
-    session = glue.live_edit.LiveSession(ob)
-    now = [100.0]
-    session.clock = lambda: now[0]
-    tick_until_updated(session)
-    move(empty, 0.4)
-    session.tick()
+    session, now = dragged_session(ob, empty, 0.4, glue)
     settle(session, now, glue)
     posed = positions(ob)
     assert posed[:, 2].max() > vertices[:, 2].max() + 0.3
@@ -295,6 +301,31 @@ def test_reset_during_live_edit_shows_the_pose_again_with_either_rotations(scene
     session.tick()
     settle(session, now, glue)
     np.testing.assert_allclose(positions(ob), posed, atol=1e-6)
+
+
+@pytest.mark.parametrize(("setting", "away"), [("stage", "SMOOTH"), ("rotations", "LINEAR")])
+def test_switching_stage_or_rotations_away_and_back_never_shows_an_older_pose(scene_with_handle, glue, setting, away):
+    """The worker's full result of a pose left behind, not yet taken, was written a tick after the
+    switch back had shown the current pose's (0.3.6: the tip stepped back from +0.7 to +0.3)."""
+    ob, empty, vertices = scene_with_handle
+    session, now = dragged_session(ob, empty, 0.3, glue)
+    now[0] += 1.0
+    session.tick()  # at rest: the full result of +0.3 is asked for
+    assert worker_of(ob, glue).wait(timeout=30)  # and finished, not taken
+    back = getattr(ob.detail_deform, setting)
+    setattr(ob.detail_deform, setting, away)
+    move(empty, 0.4)
+    for _ in range(3):
+        session.tick()
+        now[0] += 0.1
+    setattr(ob.detail_deform, setting, back)  # shows the full result at +0.7 at once
+    current = positions(ob)
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(current[tip, 2], vertices[tip, 2] + 0.7, atol=1e-4)
+    for _ in range(4):
+        session.tick()
+        now[0] += 0.02
+        np.testing.assert_array_equal(positions(ob), current)
 
 
 def test_session_ends_on_edit_mode(scene_with_handle, glue):

@@ -438,9 +438,13 @@ def test_a_split_seam_is_welded_and_stays_closed(empty_scene, capfd):
 
 
 # ------------------------------------------------------------ 7: Add Handle on a posed mesh
-def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_scene, glue):
+@pytest.mark.parametrize("following", [False, True])
+def test_a_handle_added_on_a_posed_mesh_keeps_its_region_where_it_shows(empty_scene, glue, following):
+    """With Follow Empties on, assigning the new Empty let the frame handler write the new handle unmoved
+    before its pose was fitted: the region went back to rest, 0.27 from its Empty (0.3.6)."""
     ob, empty, vertices = two_handle_grid()
     bpy.ops.object.detail_deform_bind()
+    ob.detail_deform.follow_empties = following
     empty.rotation_euler.y = -0.3
     move(empty, 0.4)
     bpy.ops.object.detail_deform_update()

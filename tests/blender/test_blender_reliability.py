@@ -330,6 +330,31 @@ def test_large_mesh_with_fifty_handles_binds_with_progress_and_deforms(empty_sce
     np.testing.assert_allclose(result[ids == 7, 2], vertices[ids == 7, 2] + 2.0, atol=1e-4)
 
 
+def test_handles_imported_onto_a_posed_bound_mesh_sit_at_their_regions(empty_scene, tmp_path):
+    """A file's motions are of the rest shape: 0.3.6 put each new Empty at its region's posed centroid
+    and then moved it by the file's motion too, 0.27 away from the region it moves."""
+    from deform_addon.core import write_handles
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    empty.location.z += 0.5
+    bpy.context.view_layer.update()
+    bpy.ops.object.detail_deform_update()
+    middle = np.flatnonzero(np.abs(vertices[:, 0]) < 0.15)
+    ids = np.full(len(vertices), -1)
+    ids[middle] = 0
+    lift = np.eye(4)
+    lift[2, 3] = 0.25
+    path = tmp_path / "middle.json"
+    write_handles(path, ids, lift[None], names=["middle"])
+    assert bpy.ops.object.detail_deform_import_handles(filepath=str(path)) == {"FINISHED"}
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    result = positions(ob)
+    np.testing.assert_allclose(result[middle, 2], vertices[middle, 2] + 0.25, atol=1e-5)  # the file's pose
+    imported = ob.detail_deform.handles[-1].empty
+    np.testing.assert_allclose(imported.matrix_world.translation, result[middle].mean(axis=0), atol=1e-5)
+
+
 def test_imported_json_handles_make_one_group_and_posed_empty_each(empty_scene, tmp_path):
     from deform_addon.core import write_handles
 
