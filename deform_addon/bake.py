@@ -28,7 +28,8 @@ def bake(ob, filepath, frame_start, frame_end, add_modifier=True, progress=None)
     at that frame; the scene is put back on its frame afterwards. add_modifier: add (or reuse) a
     Mesh Cache modifier reading the file at the top of the stack, switch Follow Empties off and show
     the rest shape, so the file plays the deformation. progress: optional callable taking the
-    fraction done. Raises ``ValueError``; a bake that fails on the way leaves no file.
+    fraction done. Raises ``ValueError``; a bake that fails on the way leaves no new file (the last
+    complete one at that path stays).
     """
     binding = ensure_binding(ob)
     if not filepath:
@@ -83,7 +84,7 @@ def _other_player(ob, path):
     same default file)."""
     wanted = os.path.normcase(os.path.abspath(path))
     for other in bpy.data.objects:
-        for modifier in other.modifiers if other != ob else ():
+        for modifier in other.modifiers if other.data != ob.data else ():  # Alt+D copies play this mesh's
             if modifier.type == "MESH_CACHE" and modifier.filepath:
                 played = bpy.path.abspath(modifier.filepath, library=other.library)
                 if os.path.normcase(os.path.abspath(played)) == wanted:

@@ -139,14 +139,15 @@ def _finish_bind(ob, request, deformer, evaluate):
         relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
     if not request.stored:
         mesh_data.store_rest(mesh, request.rest)
-    mesh.detail_deform_owner = ob  # its Alt+D copies share the mesh, flagged bound too (``checks``)
-    passed_over = take_new_bind_poses(ob, retake_unusable=True)
+    mesh.detail_deform_owner = ob.name  # its Alt+D copies share the mesh, flagged bound too (``checks``)
+    passed_over = take_new_bind_poses(ob, retake_unusable=True, forget_targetless=evaluate)  # evaluate: a Bind
     # The core counts handles from 0 and knows nothing of groups: its sentence about handles with no
     # vertex is told by the panel's numbers and the groups' names instead.
     unheld = unheld_handles(request.group_names, request.weights, request.layout.blend_handles, deformer.empty_handles)
     told_by_core = handles_without_vertex_warning(deformer.empty_handles)
     warnings = request.problems + unheld + passed_over + [w for w in deformer.warnings if w != told_by_core]
-    if not evaluate and settings.weights_hash not in ("", request.weights_hash):  # rebuilt, not a Bind
+    rebuilt = not evaluate and request.signature == settings.handle_signature  # not a Bind, nor new handles
+    if rebuilt and settings.weights_hash not in ("", request.weights_hash):
         warnings.append(WEIGHTS_CHANGED)
     settings.weights_hash = request.weights_hash
     settings.bind_stamp = uuid.uuid4().hex

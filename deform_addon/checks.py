@@ -4,7 +4,7 @@ sentence for the artist, and reads the handles' vertex groups (what a bind is bu
 import bpy
 import numpy as np
 
-from . import mesh_data
+from . import cache, mesh_data
 
 
 def check_mesh_object(ob):
@@ -47,19 +47,34 @@ def other_bound_users(ob):
     """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest).
 
     An Alt+D copy of a bound object copies its settings, bound too, though it was never bound. The
-    mesh points to the object whose Bind it holds (``Mesh.detail_deform_owner``, which follows a
-    rename): that one's copies do not count against it, and it alone counts against them. Without
-    it (a file of 0.3.6 or older), every other object flagged bound counts.
+    bound one (``bound_owner``) does not count its copies against it, and it alone counts against
+    them. Where none is known (a file of 0.3.6 or older), every other object flagged bound counts.
     """
     mesh = ob.data
     if mesh.users < 2:
         return []
     users = (other for other in bpy.data.objects if other.data == mesh and other != ob)
     flagged = [other for other in users if other.detail_deform.is_bound]
-    owner = mesh.detail_deform_owner
-    if not flagged or (owner == ob and ob.detail_deform.is_bound):
+    if not flagged:
         return []
-    return [other for other in flagged if other == owner] or flagged
+    owner = bound_owner(mesh, [ob, *flagged])
+    if owner == ob and ob.detail_deform.is_bound:
+        return []
+    return [owner] if owner in flagged else flagged
+
+
+def bound_owner(mesh, candidates):
+    """Return which of the candidate objects (users of mesh) holds its Bind, or None if none is known.
+
+    In a session, the one whose binding is in memory (a copy never has one); else the one the mesh
+    names (``Mesh.detail_deform_owner``, written at Bind, at every write and when the file is saved,
+    so a rename is carried into the file). A name, not a pointer: an ID pointer would be a user of
+    the object, which would then outlive its deletion.
+    """
+    live = [candidate for candidate in candidates if cache.get(candidate) is not None]
+    if len(live) == 1:
+        return live[0]
+    return next((candidate for candidate in candidates if candidate.name == mesh.detail_deform_owner), None)
 
 
 def check_mesh_not_bound_elsewhere(ob):

@@ -31,8 +31,10 @@ _settling = Settling()
 
 log = logging.getLogger(__name__)
 
-#: (instancer, object) names already told of (``_tell_instanced_followers``), per file.
+#: (collection, object) names already told of (``_tell_instanced_followers``), per file, and the
+#: counts of objects, collections and libraries the last look was made at.
 _told_instanced = set()
+_looked_at = [None]
 
 
 def follow_empties_switched(ob, context):
@@ -157,13 +159,20 @@ def _tell_instanced_followers(scene):
     linked from a library: nothing can write its deformation here, and its panel cannot say so. A
     farm's log then tells why a linked character stands still.
     """
-    for instancer in scene.objects:
-        collection = instancer.instance_collection if instancer.instance_type == "COLLECTION" else None
-        if collection is None:
-            continue
+    counts = (len(bpy.data.objects), len(bpy.data.collections), len(bpy.data.libraries), scene.name)
+    if counts == _looked_at[0]:  # nothing added or removed since the last look: every tick stays cheap
+        return
+    _looked_at[0] = counts
+    instancers = {}
+    for ob in scene.objects:
+        if ob.instance_type == "COLLECTION" and ob.instance_collection is not None:
+            instancers.setdefault(ob.instance_collection, ob)
+    for collection, instancer in instancers.items():
         for ob in collection.all_objects:
-            key = (instancer.name, ob.name)
+            key = (collection.name, ob.name)
             if ob.type != "MESH" or not ob.detail_deform.follow_empties or key in _told_instanced:
+                continue
+            if scene in ob.users_scene:  # also in the scene itself: it is deformed there
                 continue
             _told_instanced.add(key)
             log.warning(
@@ -181,6 +190,7 @@ def _tell_instanced_followers(scene):
 def forget_told():
     """Another file was loaded: its collection instances are told of anew."""
     _told_instanced.clear()
+    _looked_at[0] = None
 
 
 def settle():

@@ -86,6 +86,14 @@ def _on_load_post(*_args):
 
 
 @persistent
+def _on_save_pre(*_args):
+    for ob in bpy.data.objects:  # each bound mesh names its object as it is called now (``checks.bound_owner``)
+        if ob.type == "MESH" and cache.get(ob) is not None and ob.data.is_editable:
+            if ob.data.detail_deform_owner != ob.name:
+                ob.data.detail_deform_owner = ob.name
+
+
+@persistent
 def _on_undo_or_redo(*_args):
     cache.forget_everything_shown()  # the restored meshes show older data: write the next update
 
@@ -95,6 +103,7 @@ HANDLERS = (
     (bpy.app.handlers.frame_change_post, _on_frame_change),
     (bpy.app.handlers.load_pre, _on_load_pre),
     (bpy.app.handlers.load_post, _on_load_post),
+    (bpy.app.handlers.save_pre, _on_save_pre),
     (bpy.app.handlers.undo_post, _on_undo_or_redo),
     (bpy.app.handlers.redo_post, _on_undo_or_redo),
 )

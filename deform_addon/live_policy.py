@@ -73,8 +73,10 @@ class Settling:
         if resting and not binding.final_posted:
             worker.post(transforms, final=True)
             binding.final_posted = True
-        if shown and binding.shown[2] == "rigid":  # their full result shows (written on the spot, a switch back)
-            return False  # a result of an older pose would step back
+        # The full result of these transforms shows (written on the spot, a switch back): a result of
+        # an older pose would step back.
+        if shown and binding.shown[0] == "result" and binding.shown[2] == "rigid":
+            return False
         if result is not None and (result.final or not resting):
             shown_as = "linear" if result.linear else "rigid" if result.final else PREVIEW
             show_result(ob, result.transforms, result.positions, shown_as)

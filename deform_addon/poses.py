@@ -70,16 +70,17 @@ def usable_bind_pose(item):
     )
 
 
-def take_new_bind_poses(ob, retake_unusable=False):
+def take_new_bind_poses(ob, retake_unusable=False, forget_targetless=False):
     """Give every target of ob's handles that has no bind pose yet its current place as bind pose.
 
     The one place that takes bind poses for ``handle_transforms``: Bind runs it (with
     ``retake_unusable``: a bind pose scaled to zero is taken again), and so do assigning a target or
     bone to a handle of a bound object (the property's update) and ``ensure_binding``. A target new to
     its handle thus starts from where it is; handles whose target is unchanged keep theirs. A target
-    scaled to zero takes none (its handle holds its vertices until it is scaled up). At Bind, a
-    handle with no target forgets the bind pose of the one it had (its vertices are a fixed anchor,
-    not waiting for a target that is gone). Returns the sentences that say which targets were passed over.
+    scaled to zero takes none (its handle holds its vertices until it is scaled up). With
+    ``forget_targetless`` (the Bind button, not a rebuild), a handle with no target forgets the bind
+    pose of the one it had (its vertices are a fixed anchor, not waiting for a target that is gone).
+    Returns the sentences that say which targets were passed over.
     """
     world = world_matrix(ob)
     skipped = []
@@ -87,7 +88,7 @@ def take_new_bind_poses(ob, retake_unusable=False):
         target = target_object(item)
         current = target_world(item) if target is not None else None
         if current is None:
-            if retake_unusable and item.empty is None:
+            if forget_targetless and item.empty is None:
                 forget_bind_pose(item)  # Bind: no target (cleared, or deleted) is a fixed anchor from now on
             continue
         if has_bind_pose(item, target) and not (retake_unusable and not usable_bind_pose(item)):

@@ -151,8 +151,7 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Object.detail_deform = PointerProperty(type=DetailDeformSettings)
-    bpy.types.Mesh.detail_deform_owner = PointerProperty(
-        type=bpy.types.Object,
+    bpy.types.Mesh.detail_deform_owner = StringProperty(
         name="Bound Object",
         description="The object whose Bind this mesh holds (an Alt+D copy shares the mesh and copies the object's "
         "settings, but is not bound)",

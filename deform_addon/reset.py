@@ -67,7 +67,7 @@ def _drop_binding(ob):
     if not other_bound_users(ob):
         mesh_data.drop_rest(ob.data)
         shape_keys.forget(ob.data)  # the keys keep what they show
-        ob.data.detail_deform_owner = None
+        ob.data.detail_deform_owner = ""
     settings.is_bound = False
     settings.keys_stored = False
     settings.follow_empties = False

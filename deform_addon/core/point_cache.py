@@ -48,10 +48,12 @@ class PC2Writer:
 
     def close(self):
         self._file.close()
-        if self.written == self.n_samples:
-            os.replace(self._partial, self.path)
-        else:
-            os.remove(self._partial)
+        try:
+            if self.written == self.n_samples:
+                os.replace(self._partial, self.path)
+        finally:
+            if os.path.exists(self._partial):  # incomplete, or the replace failed (a file locked on Windows)
+                os.remove(self._partial)
 
     def __enter__(self):
         return self

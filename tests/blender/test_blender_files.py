@@ -350,6 +350,10 @@ def test_a_reopened_file_whose_group_weights_changed_since_bind_says_so(empty_sc
     capfd.readouterr()
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
     assert "changed since the last Bind" not in capfd.readouterr().out  # the same weights: nothing to say
+    add_handle(bpy.data.objects["Grid"], "more", np.flatnonzero(vertices[:, 0] > 0.5))
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # rebinds with the new handle
+    assert "changed since the last Bind" not in capfd.readouterr().out  # an expected rebind
+    bpy.ops.object.detail_deform_bind()
     ob = bpy.data.objects["Grid"]
     ob.vertex_groups["middle"].remove(middle[: len(middle) // 2].tolist())
     bpy.ops.wm.save_as_mainfile(filepath=path)

@@ -204,6 +204,10 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
     with pytest.raises(RuntimeError, match=f"The Mesh Cache modifier of Grid plays {played}: bake Other into another"):
         bpy.ops.object.detail_deform_bake(filepath=str(played), frame_start=1, frame_end=3)
     assert played.read_bytes() == kept and not len(other.modifiers)
+    crowd = ob.copy()  # Alt+D copies of the baked mesh play its cache by design: a re-bake is no clash
+    bpy.context.scene.collection.objects.link(crowd)
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bake(filepath=str(played), frame_start=1, frame_end=3) == {"FINISHED"}
     with pytest.raises(RuntimeError, match="comes before the first"):
         bpy.ops.object.detail_deform_bake(filepath=str(path), frame_start=5, frame_end=3)
     with pytest.raises(RuntimeError, match="Cannot write the bake"):
@@ -316,11 +320,13 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     twin = ob.copy()  # what Alt+D makes
     scene.collection.objects.link(twin)
     twin.location.x += 3.0
-    ob.name = "Hero"  # renamed after the copy was made: the mesh still knows its bound object
     scene.frame_set(10)
     at_ten = positions(ob)
     assert at_ten[:, 2].max() > 0.5  # the tip followed the Empty up
     scene.frame_set(1)
+    ob.name = "Hero"  # renamed after the copy was made, and saved with no write since
+    activate(ob)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}  # the copy does not count against it
     path = str(tmp_path / "twins.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
@@ -338,6 +344,20 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     assert bpy.ops.object.detail_deform_unbind() == {"FINISHED"}  # the copy holds nothing back
     np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
     assert glue.mesh_data.read_rest(ob.data) is None
+
+
+def test_deleting_a_bound_object_with_an_alt_d_copy_frees_it_and_the_copy_binds(empty_scene, glue):
+    """X in the viewport: the object goes (a pointer from its mesh kept it alive, in no scene), and the
+    copy that shared the mesh binds it."""
+    ob, _empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    twin = ob.copy()
+    bpy.context.scene.collection.objects.link(twin)
+    activate(ob)
+    bpy.ops.object.delete()
+    assert "Grid" not in bpy.data.objects
+    activate(twin)
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
 
 
 # --------------------------------------------------- 4: Apply Scale / Rotation, Set Origin
