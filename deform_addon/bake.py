@@ -82,12 +82,12 @@ def _other_player(ob, path):
     """Return an object other than ob whose Mesh Cache modifier plays the file at ``path``, or None
     (a bake into it would replace that object's motion; two names such as Arm.L and Arm_L give the
     same default file)."""
-    wanted = os.path.normcase(os.path.abspath(path))
+    wanted = os.path.normcase(os.path.realpath(path))  # a folder linked elsewhere is the same file
     for other in bpy.data.objects:
         for modifier in other.modifiers if other.data != ob.data else ():  # Alt+D copies play this mesh's
             if modifier.type == "MESH_CACHE" and modifier.filepath:
                 played = bpy.path.abspath(modifier.filepath, library=other.library)
-                if os.path.normcase(os.path.abspath(played)) == wanted:
+                if os.path.normcase(os.path.realpath(played)) == wanted:
                     return other
     return None
 

@@ -7,6 +7,7 @@ sentence for the artist, and write nothing to the object before the step that ca
 Writing a stage is ``update``, ending a binding ``reset``; see the package's modules for the rest.
 """
 
+import logging
 import threading
 import time
 import uuid
@@ -19,6 +20,7 @@ import numpy as np
 from . import beside, cache, enums, mesh_data, relations
 from .cache import cached_count  # noqa: F401 (scripts and tests ask binding.cached_count, as before the split)
 from .checks import (
+    bound_owner,
     check_can_deform,
     check_mesh_not_bound_elsewhere,
     check_rest_fits,
@@ -31,9 +33,17 @@ from .core.deformer import handles_without_vertex_warning
 from .core.layout import Layout
 from .core.smooth_rest import default_detail_size
 from .messages import tell
-from .poses import handle_transforms, inverted, take_bind_pose, take_new_bind_poses  # noqa: F401 (as before the split)
+from .poses import (  # noqa: F401 (handle_transforms, inverted, take_bind_pose: as before the split)
+    forget_bind_pose,
+    handle_transforms,
+    inverted,
+    take_bind_pose,
+    take_new_bind_poses,
+)
 from .space import remember_space, watch
 from .targets import world_matrix
+
+log = logging.getLogger(__name__)
 
 
 def bind(ob, progress=None, evaluate=True):
@@ -256,6 +266,35 @@ def preparing(ob):
     return preparation is not None and not preparation.done()
 
 
+def release_copies(by_creation):
+    """Unbind the Alt+D copies of bound objects: each object flagged bound (its settings copied) that
+    shares its mesh with the one holding the mesh's Bind (``checks.bound_owner``).
+
+    by_creation: in a session, where no binding in memory and no name tells which one holds it, the
+    one made first (the lowest ``session_uid``: a copy comes after what it copies); at a file's load,
+    only the name decides. Settling it as soon as a copy appears keeps later renames and deletions
+    from leaving two objects that each refuse for the other.
+    """
+    sharing = {}
+    for ob in bpy.data.objects:
+        if ob.type == "MESH" and ob.detail_deform.is_bound and ob.data.users > 1:
+            sharing.setdefault(ob.data, []).append(ob)
+    for mesh, flagged in sharing.items():
+        if len(flagged) < 2:
+            continue
+        owner = bound_owner(mesh, flagged)
+        if owner is None and by_creation:
+            owner = min(flagged, key=lambda candidate: candidate.session_uid)
+        for copy in flagged if owner is not None else ():
+            if copy != owner and copy.is_editable:
+                settings = copy.detail_deform
+                settings.is_bound = False
+                settings["follow_empties"] = False  # as stored: without the update that would stop a preparation
+                for item in settings.handles:
+                    forget_bind_pose(item)
+                log.info("Detail Deform: %s shares the bound mesh of %s: it is not bound", copy.name, owner.name)
+
+
 def ensure_binding(ob, wait=True):
     """Return the object's ``cache.Binding``, rebuilding it from the file's data if needed.
 
@@ -267,6 +306,7 @@ def ensure_binding(ob, wait=True):
     check_can_deform(ob)
     settings = ob.detail_deform
     if not settings.is_bound:
+        check_mesh_not_bound_elsewhere(ob)  # an Alt+D copy: its mesh is another object's
         raise ValueError(f"{ob.name} is not bound: press Bind first.")
     binding = cache.get(ob)
     same_faces = (

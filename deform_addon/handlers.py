@@ -13,7 +13,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import beside, cache, follow_empties, shape_keys, space
-from .binding import stop_saying_preparing
+from .binding import release_copies, stop_saying_preparing
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +37,17 @@ def watch_spaces(scene):
             log.warning("Detail Deform: %s: %s", ob.name, error)
 
 
+#: How many objects the file had at the last look (``_on_depsgraph_update``): a new one may be a copy.
+_object_count = [None]
+
+
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
     if depsgraph.id_type_updated("OBJECT"):
         cache.forget_deleted(bpy.data.objects)  # a deleted object's factorisation is freed
+        if len(bpy.data.objects) != _object_count[0]:
+            _object_count[0] = len(bpy.data.objects)
+            release_copies(by_creation=True)  # an Alt+D copy of a bound object is not bound
         watch_spaces(scene)
     if any(update.is_updated_transform for update in depsgraph.updates):
         preview = not bpy.app.background  # an Empty dragged in the viewport: the live policy's preview
@@ -77,6 +84,8 @@ def _on_load_pre(*_args):
 
 @persistent
 def _on_load_post(*_args):
+    _object_count[0] = len(bpy.data.objects)
+    release_copies(by_creation=False)  # copies saved flagged bound (0.3.6 and older files): the name decides
     for ob in bpy.data.objects:  # a line saved while a preparation ran: none runs in this file yet
         if ob.type == "MESH":
             stop_saying_preparing(ob)

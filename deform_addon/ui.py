@@ -62,7 +62,7 @@ def draw_detail_deform(layout, ob):
     box = layout.box()
     if settings.message:
         box.label(text=settings.message, icon="ERROR")
-    sharing = other_bound_users(ob) if settings.is_bound else []
+    sharing = other_bound_users(ob)
     if sharing:
         box.label(text=f"Shares its mesh with {sharing[0].name}, which is bound to it", icon="INFO")
     elif settings.is_bound:

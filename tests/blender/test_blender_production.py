@@ -346,6 +346,28 @@ def test_a_linked_duplicate_leaves_the_original_following_after_the_file_reopens
     assert glue.mesh_data.read_rest(ob.data) is None
 
 
+def test_an_alt_d_copy_is_unbound_as_it_appears_also_a_copy_of_a_shift_d_copy(empty_scene):
+    """Settled when the copy appears, not later: a rename, a reopen or a deletion after it can no
+    longer leave two objects that each refuse for the other (a sixth walk found three such ways)."""
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    full_copy = ob.copy()  # Shift+D: its own mesh, which still names the original
+    full_copy.data = ob.data.copy()
+    half_copy = full_copy.copy()  # then Alt+D of that copy: the two share a mesh neither has bound
+    for copy in (full_copy, half_copy):
+        bpy.context.scene.collection.objects.link(copy)
+    bpy.context.view_layer.update()
+    assert full_copy.detail_deform.is_bound and not half_copy.detail_deform.is_bound
+    activate(full_copy)
+    move(empty, 0.4)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(full_copy)[tip, 2], vertices[tip, 2] + 0.4, atol=1e-5)
+    activate(half_copy)
+    with pytest.raises(RuntimeError, match="shares its mesh with Grid.001, which is bound"):
+        bpy.ops.object.detail_deform_update()
+
+
 def test_deleting_a_bound_object_with_an_alt_d_copy_frees_it_and_the_copy_binds(empty_scene, glue):
     """X in the viewport: the object goes (a pointer from its mesh kept it alive, in no scene), and the
     copy that shared the mesh binds it."""
