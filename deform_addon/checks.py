@@ -67,8 +67,8 @@ def bound_owner(mesh, candidates):
     """Return which of the candidate objects (users of mesh) holds its Bind, or None if none is known.
 
     In a session, the one whose binding is in memory (a copy never has one); else the one the mesh
-    names (``Mesh.detail_deform_owner``, written at Bind, at every write and when the file is saved,
-    so a rename is carried into the file). A name, not a pointer: an ID pointer would be a user of
+    names (``Mesh.detail_deform_owner``, written at Bind and when the file is saved, so a rename is
+    carried into the file). A name, not a pointer: an ID pointer would be a user of
     the object, which would then outlive its deletion.
     """
     live = [candidate for candidate in candidates if cache.get(candidate) is not None]

@@ -99,8 +99,6 @@ def _write(ob, binding, positions, shown):
         raise ValueError(f"The deformation of {ob.name} is not finite; the mesh was left as it was.")
     shape_keys.write(ob, positions)
     remember_space(ob, positions)
-    if ob.data.detail_deform_owner != ob.name:  # renamed since (only a binding of its own writes)
-        ob.data.detail_deform_owner = ob.name
     binding.shown = shown
     _stage, transforms, rotations = shown
     tell(ob, " ".join(note for note in (gone(ob), mirrored(ob, transforms, rotations)) if note))
