@@ -18,7 +18,7 @@ find_python = $(or $(shell { python$(1) -c 'import sys; print(sys.executable)' |
 
 help:
 	@echo "make test      lint and run the whole test suite in background Blender (bpy module)"
-	@echo "make test-core the bpy-free tests alone (tests/core: the core, the command line, the files), in seconds"
+	@echo "make test-core the bpy-free tests alone (tests/core: the core, the command line, the files), in about 90 s"
 	@echo "make demo      bind and pose every sample blend; pictures, sheets and blends into out/"
 	@echo "make bench     against Laplacian Deform (and libigl ARAP on real meshes): quality, then speed, into out/bench/; then docs/benchmarks.md"
 	@echo "make package   fetch the wheels, validate and build one extension zip per Blender range and platform into dist/"

@@ -41,7 +41,7 @@ from .poses import (  # noqa: F401 (handle_transforms, inverted, take_bind_pose:
     take_new_bind_poses,
 )
 from .space import remember_space, watch
-from .targets import world_matrix
+from .targets import check_not_following, world_matrix
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +79,8 @@ class _BindRequest:
         check_can_deform(ob)
         check_mesh_not_bound_elsewhere(ob)
         inverted(world_matrix(ob), ob.name)  # an object scaled to zero has no space to measure motion in
+        for item in ob.detail_deform.handles:
+            check_not_following(item, ob)
         self.started = time.perf_counter()
         mesh, settings = ob.data, ob.detail_deform
         watch(ob)  # an applied transform carries the rest along; a moved object notes its matrix

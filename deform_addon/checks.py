@@ -7,6 +7,31 @@ import numpy as np
 from . import cache, mesh_data
 
 
+def acted_on(context):
+    """Return the mesh object the panel shows and its buttons act on, or None if there is none.
+
+    In the Properties editor that is its object; in the 3D View's sidebar the active object, or,
+    where that is a handle's target (the Empty an artist just picked to move), the mesh it moves
+    (``moved_mesh``), so that the panel stays while Live Edit runs; in scripts the active object.
+    """
+    space = context.space_data
+    kind = space.type if space is not None else None
+    ob = context.object if kind == "PROPERTIES" else context.active_object
+    if ob is not None and ob.type != "MESH" and kind == "VIEW_3D":
+        ob = moved_mesh(context.view_layer, ob)
+    return ob if ob is not None and ob.type == "MESH" else None
+
+
+def moved_mesh(view_layer, target):
+    """Return the first mesh object of ``view_layer`` (by name) with a handle that ``target`` moves, or None."""
+    moved = [
+        ob
+        for ob in view_layer.objects
+        if ob.type == "MESH" and any(item.empty == target for item in ob.detail_deform.handles)
+    ]
+    return min(moved, key=lambda ob: ob.name) if moved else None
+
+
 def check_mesh_object(ob):
     """Raise ``ValueError`` unless ob is a mesh object in Object Mode whose mesh can be written."""
     if ob is None or ob.type != "MESH":
@@ -88,12 +113,15 @@ def check_mesh_not_bound_elsewhere(ob):
 
 
 def handle_signature(ob):
-    """Return a text naming the handles' vertex groups in order, and which exist (a change means rebind)."""
+    """Return a text naming the handles' vertex groups in order, with the index of each that exists (a
+    change means rebind): two groups that swap names keep the names but not the indices."""
     groups = ob.vertex_groups
-    return "\x1f".join(
-        f"{item.vertex_group}{'' if groups.get(item.vertex_group) else ' (missing)'}"
-        for item in ob.detail_deform.handles
-    )
+
+    def named(name):
+        group = groups.get(name)
+        return f"{name} (missing)" if group is None else f"{name} #{group.index}"
+
+    return "\x1f".join(named(item.vertex_group) for item in ob.detail_deform.handles)
 
 
 def handle_weights(ob):

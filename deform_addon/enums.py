@@ -20,7 +20,7 @@ ROTATION_ITEMS = [
         "RIGID",
         "Rigid",
         "Bends and twists turn the surface like a real rod (as-rigid-as-possible steps after each move; "
-        "slower: Live Edit shows Linear while a handle moves)",
+        "slower: Live Edit computes them beside Blender and shows the latest)",
     ),
     (
         "LINEAR",

@@ -11,6 +11,7 @@ import bpy
 
 from . import cache, handlers, mesh_data, shape_keys
 from .binding import bind, ensure_binding, stop_preparing
+from .checks import acted_on
 from .live_policy import SETTLE_SECONDS, Settling  # noqa: F401 (SETTLE_SECONDS: asked as live_edit's, as before)
 from .space import remember_space
 from .update import update
@@ -121,17 +122,17 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
     """Deform live while you move the handles' Empties (G, R, S); Enter or Space keeps, Esc restores"""
 
     bl_idname = "object.detail_deform_live"
-    bl_label = "Live"
+    bl_label = "Live Edit"
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        return ob is not None and ob.type == "MESH" and ob.mode != "EDIT"
+        ob = acted_on(context)
+        return ob is not None and ob.mode != "EDIT"
 
     def _start(self, context, wait=True):
         try:
-            self._session = LiveSession(context.active_object, wait=wait)
+            self._session = LiveSession(acted_on(context), wait=wait)
         except ValueError as error:
             self.report({"ERROR"}, str(error))
             return False
@@ -176,7 +177,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
                 self.report({"WARNING"}, f"Live editing ended: {status}")
                 return {"CANCELLED"}
             return {"PASS_THROUGH"}
-        if event.value == "PRESS" and event.type in {"ESC", "RIGHTMOUSE"}:
+        if event.value == "PRESS" and (event.type == "ESC" or (event.type == "RIGHTMOUSE" and _right_cancels(context))):
             self._session.cancel()
             self._finish(context)
             return {"CANCELLED"}
@@ -200,8 +201,28 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
 
     @staticmethod
     def _set_header(context, text):
-        if context.area is not None:
-            context.area.header_text_set(text)
+        """Show ``text`` (None: Blender's own header again) in every 3D View of the window, where the
+        Empties are moved, whichever editor's button started Live Edit."""
+        screen = context.window.screen if context.window is not None else None
+        views = [area for area in screen.areas if area.type == "VIEW_3D"] if screen is not None else []
+        if not views and context.area is not None:
+            views = [context.area]
+        for area in views:
+            area.header_text_set(text)
+
+
+def _right_cancels(context):
+    """Return True if a right click cancels: not where it selects (the right-click-select keymap),
+    where it would end the session each time the artist picks an Empty."""
+    return select_mouse(context) != "RIGHT"
+
+
+def select_mouse(context):
+    """Return ``"LEFT"`` or ``"RIGHT"``: the button that selects in the active keymap (left where it
+    has no such preference, as in background Blender)."""
+    keyconfig = context.window_manager.keyconfigs.active
+    preferences = getattr(keyconfig, "preferences", None) if keyconfig is not None else None
+    return getattr(preferences, "select_mouse", "LEFT")
 
 
 CLASSES = (OBJECT_OT_detail_deform_live,)

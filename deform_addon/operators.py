@@ -11,6 +11,7 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 from . import cache, handles, mesh_data, relations
 from .bake import bake
 from .binding import bind
+from .checks import acted_on
 from .messages import tell
 from .poses import pose_new_handle
 from .reset import apply, reset, unbind
@@ -26,14 +27,14 @@ RELATIVE_PATH = (
 
 
 class _ObjectOperator:
-    """Shared poll and error reporting: each operator acts on the active mesh object."""
+    """Shared poll and error reporting: each operator acts on the mesh object `checks.acted_on` gives
+    (the active one; in the Properties editor, its pinned one)."""
 
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        return ob is not None and ob.type == "MESH"
+        return acted_on(context) is not None
 
     def run(self, context, step, done_message=None):
         """Call ``step(ob)``; report a ValueError as an error, return the operator's result set.
@@ -41,7 +42,7 @@ class _ObjectOperator:
         Warnings of a bind that the step ran on the way (a rebind after the handles changed) are
         reported too, and so is a sentence the step returns.
         """
-        ob = context.active_object
+        ob = acted_on(context)
         tell(ob, "")  # the panel's line of the live paths is old news; the step says what holds now
         try:
             said = step(ob)
@@ -83,7 +84,7 @@ class OBJECT_OT_detail_deform_bind(_ObjectOperator, bpy.types.Operator):
             window_manager.progress_end()
         if result != {"FINISHED"}:
             return result
-        settings = context.active_object.detail_deform
+        settings = acted_on(context).detail_deform
         merged = f" ({self._merged} merged with another at the same place)" if self._merged else ""
         counts = f"{settings.vertex_count} vertices{merged} and {settings.handle_count} handles"
         self.report({"INFO"}, f"Bound {counts} in {settings.bind_time:.2f} s.")
@@ -136,8 +137,12 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
     filepath: StringProperty(
         name="Point Cache", subtype="FILE_PATH", description="The .pc2 file to write", options=RELATIVE_PATH
     )
-    frame_start: IntProperty(name="Start Frame", default=1, description="The first frame to bake")
-    frame_end: IntProperty(name="End Frame", default=250, description="The last frame to bake")
+    frame_start: IntProperty(
+        name="Start Frame", default=1, description="The first frame to bake (the scene's if not given)"
+    )
+    frame_end: IntProperty(
+        name="End Frame", default=250, description="The last frame to bake (the scene's if not given)"
+    )
     add_modifier: BoolProperty(
         name="Add Mesh Cache Modifier",
         default=True,
@@ -146,14 +151,24 @@ class OBJECT_OT_detail_deform_bake(_ObjectOperator, bpy.types.Operator):
     filter_glob: StringProperty(default="*.pc2", options={"HIDDEN"})
 
     def invoke(self, context, event):
-        scene = context.scene
-        self.frame_start, self.frame_end = scene.frame_start, scene.frame_end
-        if not self.filepath:
-            self.filepath = f"//{bpy.path.clean_name(context.active_object.name)}.pc2"
+        self._fill_defaults(context)
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
+    def _fill_defaults(self, context):
+        """Take the scene's frame range and ``//<object>.pc2`` for what the caller left unset, so that a
+        script's call bakes what the button would."""
+        scene = context.scene
+        if not self.properties.is_property_set("frame_start"):
+            self.frame_start = scene.frame_start
+        if not self.properties.is_property_set("frame_end"):
+            self.frame_end = scene.frame_end
+        ob = acted_on(context)
+        if not self.filepath and ob is not None:
+            self.filepath = f"//{bpy.path.clean_name(ob.name)}.pc2"
+
     def execute(self, context):
+        self._fill_defaults(context)
         window_manager = context.window_manager
         window_manager.progress_begin(0.0, 1.0)
         try:
@@ -191,11 +206,11 @@ class OBJECT_OT_detail_deform_add_handle(_ObjectOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        return ob is not None and ob.type == "MESH" and ob.mode == "EDIT"
+        ob = acted_on(context)
+        return ob is not None and ob.mode == "EDIT"
 
     def execute(self, context):
-        ob = context.active_object
+        ob = acted_on(context)
         ob.update_from_editmode()
         selected = np.zeros(len(ob.data.vertices), dtype=bool)
         ob.data.vertices.foreach_get("select", selected)
@@ -228,7 +243,7 @@ class OBJECT_OT_detail_deform_add_handle_row(_ObjectOperator, bpy.types.Operator
     bl_label = "Add Handle Row"
 
     def execute(self, context):
-        ob = context.active_object
+        ob = acted_on(context)
         item = ob.detail_deform.handles.add()
         group = ob.vertex_groups.active
         item.vertex_group = group.name if group is not None else ""
@@ -244,14 +259,15 @@ class OBJECT_OT_detail_deform_remove_handle(_ObjectOperator, bpy.types.Operator)
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        return ob is not None and ob.type == "MESH" and len(ob.detail_deform.handles) > 0
+        ob = acted_on(context)
+        return ob is not None and len(ob.detail_deform.handles) > 0
 
     def execute(self, context):
-        settings = context.active_object.detail_deform
+        ob = acted_on(context)
+        settings = ob.detail_deform
         settings.handles.remove(settings.active_handle_index)
         settings.active_handle_index = min(settings.active_handle_index, len(settings.handles) - 1)
-        relations.sync(context.active_object)
+        relations.sync(ob)
         return {"FINISHED"}
 
 

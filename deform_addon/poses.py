@@ -14,7 +14,15 @@ from mathutils import Matrix
 
 from . import mesh_data
 from .core.motion import fit_rigid_motion
-from .targets import bone_of, describe, empty_in_scene, target_object, target_world, world_matrix  # noqa: F401
+from .targets import (  # noqa: F401
+    bone_of,
+    check_not_following,
+    describe,
+    empty_in_scene,
+    target_object,
+    target_world,
+    world_matrix,
+)
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +144,7 @@ def handle_transforms(ob, depsgraph=None):
         current = target_world(item, depsgraph)
         if current is None:
             continue
+        check_not_following(item, ob)
         bound = np.array(item.bind_matrix, dtype=np.float64)
         object_bound = np.array(item.bind_object_matrix, dtype=np.float64)
         if not object_bound.any():  # bound before the object's matrix was kept: it is the one now

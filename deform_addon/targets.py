@@ -74,6 +74,46 @@ def describe(item):
     return f"the {kind} '{ob.name}'"
 
 
+#: Parent types by which an object follows vertices of its parent mesh.
+VERTEX_PARENTS = {"VERTEX", "VERTEX_3"}
+
+
+def follows_vertices_of(target, ob):
+    """Return True if ``target`` (a handle's object) moves with vertices of mesh object ``ob``.
+
+    That is a cycle: each write of the mesh moves the target, which moves the mesh again, and the
+    mesh runs away. Followed through parents and constraint targets: a vertex parent on ``ob``, or a
+    constraint on ``ob`` that reads its vertices (a vertex group subtarget, or Shrinkwrap). A plain
+    object parent on ``ob`` is the Hook convention, no cycle.
+    """
+    seen, todo = set(), [target]
+    while todo:
+        thing = todo.pop()
+        if thing is None or thing.as_pointer() in seen:
+            continue
+        seen.add(thing.as_pointer())
+        if thing.parent == ob and thing.parent_type in VERTEX_PARENTS:
+            return True
+        todo.append(thing.parent)
+        for constraint in thing.constraints:
+            other = getattr(constraint, "target", None)
+            if other == ob and (getattr(constraint, "subtarget", "") or constraint.type == "SHRINKWRAP"):
+                return True
+            todo.append(other)
+    return False
+
+
+def check_not_following(item, ob):
+    """Raise ``ValueError`` if the handle's target follows vertices of ``ob`` (``follows_vertices_of``)."""
+    if item.empty is not None and follows_vertices_of(item.empty, ob):
+        target = describe(item)
+        raise ValueError(
+            f"{target[0].upper()}{target[1:]} follows vertices of {ob.name} (a vertex parent or a "
+            "constraint on its vertex group), so each update would move it again: parent it to the "
+            "object itself instead."
+        )
+
+
 def gone(ob):
     """Return one sentence naming the handles whose target is gone since its bind pose was taken, or "".
 

@@ -2,7 +2,7 @@
 
 import bpy
 
-from .checks import other_bound_users
+from .checks import acted_on, other_bound_users
 
 
 class DETAILDEFORM_UL_handles(bpy.types.UIList):
@@ -48,10 +48,11 @@ def draw_detail_deform(layout, ob):
         row.operator("object.detail_deform_bind", text="Bind", icon="LINKED")
 
     column = layout.column()
-    column.enabled = settings.is_bound
-    row = column.row(align=True)
+    row = column.row(align=True)  # both bind an unbound mesh first
     row.operator("object.detail_deform_live", text="Live Edit", icon="PLAY")
     row.prop(settings, "follow_empties", text="Follow Empties", toggle=True, icon="AUTO")
+    column = column.column()
+    column.enabled = settings.is_bound
     column.prop(settings, "stage")
     row = column.row(align=True)
     row.operator("object.detail_deform_update", icon="FILE_REFRESH")
@@ -77,11 +78,14 @@ class _DetailDeformPanel:
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        return ob is not None and ob.type == "MESH"
+        return acted_on(context) is not None
 
     def draw(self, context):
-        draw_detail_deform(self.layout, context.active_object)
+        ob = acted_on(context)
+        picked = context.active_object
+        if context.space_data.type == "VIEW_3D" and picked != ob:  # the sidebar, a handle's target picked
+            self.layout.label(text=f"{ob.name}, moved by {picked.name}", icon="OUTLINER_OB_MESH")
+        draw_detail_deform(self.layout, ob)
 
 
 class DATA_PT_detail_deform(_DetailDeformPanel, bpy.types.Panel):

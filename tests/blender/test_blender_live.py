@@ -355,6 +355,22 @@ def test_live_operator_runs_one_update_without_a_window(scene_with_handle):
     np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.3, atol=1e-5)
 
 
+def test_right_click_cancels_live_edit_only_where_it_does_not_select(scene_with_handle, glue):
+    """With the right-click-select keymap, picking an Empty must not end the session and undo the pose."""
+    assert bpy.types.OBJECT_OT_detail_deform_live.bl_label == "Live Edit"  # the name in F3 and the undo history
+    keyconfig = bpy.context.window_manager.keyconfigs.active
+    if keyconfig.preferences is None:  # background Blender has no keymap preferences: left selects
+        assert glue.live_edit.select_mouse(bpy.context) == "LEFT" and glue.live_edit._right_cancels(bpy.context)
+        return
+    kept = keyconfig.preferences.select_mouse
+    try:
+        for button, cancels in (("LEFT", True), ("RIGHT", False)):
+            keyconfig.preferences.select_mouse = button
+            assert glue.live_edit._right_cancels(bpy.context) is cancels
+    finally:
+        keyconfig.preferences.select_mouse = kept
+
+
 def test_session_never_writes_into_an_object_that_replaced_its_own(scene_with_handle, glue):
     """What undo does to IDs (headless Blender has no undo stack): a new object under the same name."""
     ob, _empty, vertices = scene_with_handle
@@ -394,6 +410,16 @@ def test_live_switch_on_an_unbound_object_binds_it(scene_with_handle):
     ob, _empty, _vertices = scene_with_handle
     ob.detail_deform.follow_empties = True
     assert ob.detail_deform.is_bound and ob.detail_deform.follow_empties
+
+
+def test_live_edit_on_an_unbound_object_binds_it(scene_with_handle):
+    """The panel offers Live Edit before Bind: pressing it binds, then follows the Empty."""
+    ob, empty, vertices = scene_with_handle
+    move(empty, 0.3)
+    assert bpy.ops.object.detail_deform_live("INVOKE_DEFAULT") == {"FINISHED"}
+    assert ob.detail_deform.is_bound
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2], atol=1e-5)  # bound where it stood
 
 
 def test_a_pose_the_rigid_worker_cannot_compute_is_updated_on_the_spot(scene_with_handle, glue, monkeypatch, caplog):

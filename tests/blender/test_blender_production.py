@@ -215,6 +215,22 @@ def test_bake_without_the_modifier_and_bad_requests(empty_scene, tmp_path):
     assert not (tmp_path / "no").exists()
 
 
+def test_a_scripts_bake_without_frames_bakes_the_scenes_range(empty_scene, tmp_path):
+    from deform_addon.core.point_cache import read_pc2
+
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    keyframed_lift(empty, {1: 0.0, 9: 1.0})
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 3, 7  # not the operator's own 1 to 250
+    path = tmp_path / "range.pc2"
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), add_modifier=False) == {"FINISHED"}
+    header, samples = read_pc2(path)
+    assert len(samples) == 5 and header["start_frame"] == 3
+    assert bpy.ops.object.detail_deform_bake(filepath=str(path), frame_end=4, add_modifier=False) == {"FINISHED"}
+    assert len(read_pc2(path)[1]) == 2  # what the call gives is kept: frames 3 and 4
+
+
 # --------------------------------------------------- 6, 14, 12: reset, apply, topology changes
 def test_reset_and_unbind_switch_following_off_and_say_so(empty_scene, capfd):
     ob, empty, vertices = two_handle_grid()
@@ -650,6 +666,20 @@ def test_the_live_modal_warns_about_a_renamed_group(empty_scene, glue):
     assert session.tick() == "idle"  # the rebind is built beside Blender's main thread, not on the spot
     assert tick_until_updated(session)  # then taken over, with what it warned about
     assert any("'tip' does not exist" in warning for warning in session.warnings)
+
+
+def test_two_handle_groups_that_swap_names_rebind_at_the_next_update(empty_scene):
+    """The handle rows still name 'fixed' and 'tip', but those names now hold the other vertices."""
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    fixed, tip = ob.vertex_groups["fixed"], ob.vertex_groups["tip"]
+    fixed.name, tip.name = "swapping", "fixed"
+    fixed.name = "tip"  # the row moved by the Empty now names the strip at x < -0.7
+    move(empty, 0.3)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    lifted, held = vertices[:, 0] < -0.7, vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(ob)[lifted, 2], vertices[lifted, 2] + 0.3, atol=1e-5)
+    np.testing.assert_allclose(positions(ob)[held, 2], vertices[held, 2], atol=1e-5)
 
 
 def test_an_object_scaled_to_zero_refuses_with_a_sentence(empty_scene):

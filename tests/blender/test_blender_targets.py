@@ -361,3 +361,47 @@ def test_a_mirrored_empty_is_named_in_the_panel_under_linear_rotations(empty_sce
     else:
         assert said == ""
     assert np.isfinite(positions(ob)).all()
+
+
+@pytest.mark.parametrize("link", ["vertex parent", "copy location of its group", "through another empty"])
+def test_an_empty_that_follows_the_meshs_own_vertices_is_refused_not_run_away(empty_scene, link):
+    """A cycle through the mesh data: each write would move the Empty, and the mesh again, without end."""
+    ob, empty, vertices = two_handle_grid()
+    tip = np.flatnonzero(vertices[:, 0] > 0.7)
+    follower = empty
+    if link == "through another empty":  # the handle's Empty is parented to one that follows the mesh
+        follower = bpy.data.objects.new("Pin", None)
+        bpy.context.scene.collection.objects.link(follower)
+        empty.parent = follower
+    if link == "copy location of its group":
+        constraint = follower.constraints.new("COPY_LOCATION")
+        constraint.target, constraint.subtarget = ob, "tip"
+    else:
+        follower.parent, follower.parent_type = ob, "VERTEX"
+        follower.parent_vertices = (int(tip[5]), 0, 0)
+    bpy.context.view_layer.update()
+    activate(ob)
+    with pytest.raises(RuntimeError, match="follows vertices of Grid .* parent it to the object itself instead"):
+        bpy.ops.object.detail_deform_bind()
+    assert not ob.detail_deform.is_bound
+    links = follower.parent_type, follower.constraints.get("Copy Location")
+    follower.parent_type = "OBJECT"  # bound without the cycle, then made again
+    follower.constraints.clear()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    follower.parent_type = links[0]
+    if links[1] is not None:
+        constraint = follower.constraints.new("COPY_LOCATION")
+        constraint.target, constraint.subtarget = ob, "tip"
+    ob.detail_deform.follow_empties = True
+    empty.location.z += 0.3
+    bpy.context.view_layer.update()
+    for frame in (2, 3):
+        bpy.context.scene.frame_set(frame)
+    assert "follows vertices of Grid" in ob.detail_deform.message
+    with pytest.raises(RuntimeError, match="follows vertices of Grid .* parent it to the object itself instead"):
+        bpy.ops.object.detail_deform_update()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))  # never moved, never ran away
+    follower.parent_type = "OBJECT"
+    follower.constraints.clear()
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # the Hook convention: no cycle

@@ -97,6 +97,20 @@ def test_the_tooltips_speak_to_an_artist_and_quote_the_default_detail_size(exten
     assert f"{DEFAULT_DETAIL_EDGES:g} mean edge lengths" in auto
 
 
+def test_the_sidebar_keeps_the_mesh_an_empty_just_picked_moves(bent_grid, glue):
+    """Picking the Empty to move it (in Live Edit) must not take the mesh's panel away."""
+    ob, empty, _vertices = bent_grid
+    view_layer = bpy.context.view_layer
+    assert glue.checks.moved_mesh(view_layer, empty) == ob
+    assert glue.checks.moved_mesh(view_layer, ob) is None
+    other, other_empty, _ = two_handle_grid("Another")  # an Empty of another mesh's handle
+    assert glue.checks.moved_mesh(view_layer, other_empty) == other
+    other.detail_deform.handles[-1].empty = empty  # one Empty moving both: the first by name
+    assert glue.checks.moved_mesh(view_layer, empty) == other
+    with bpy.context.temp_override(active_object=empty):  # a script's context: only the active mesh
+        assert glue.checks.acted_on(bpy.context) is None
+
+
 def test_stages_show_rest_smooth_and_smooth_deformed(bent_grid, glue):
     ob, empty, vertices = bent_grid
     bpy.ops.object.detail_deform_bind()
