@@ -195,3 +195,27 @@ def other_real_cases():
             translations((0.0, 0.2, 0.0), (0.08, -0.05, 0.0), (-0.08, 0.0, -0.1)),
         ),
     ]
+
+
+def turned_in_place_cases(degrees=150):
+    """A handle turned in place, as an Empty rotated with R: one end of the bunny and of the
+    cheburashka (the extremes of the longest principal axis, regions a tenth of the box diagonal
+    along the surface) held, the other turned by ``degrees`` about its centroid, across the line
+    between the two. For the tests: the start of the rigid steps matters most here.
+    """
+    cases = []
+    for label, file_name in (("bunny", "bunny.off"), ("cheburashka", "cheburashka.off")):
+        vertices, triangles = real_mesh(file_name)
+        centred = vertices - vertices.mean(axis=0)
+        _, axes = np.linalg.eigh(centred.T @ centred)  # columns, the largest last
+        along, across = centred @ axes[:, 2], axes[:, 1]
+        radius = 0.1 * diagonal(vertices)
+        held = surface_region(vertices, triangles, int(np.argmin(along)), radius)
+        turned = surface_region(vertices, triangles, int(np.argmax(along)), radius)
+        centre = vertices[turned].mean(axis=0)
+        line = centre - vertices[held].mean(axis=0)
+        line /= np.linalg.norm(line)
+        side = across - (across @ line) * line
+        pose = rotation_about(centre, np.cross(line, side), degrees)
+        cases.append(grab_case(f"{label}, one end turned {degrees} in place", vertices, triangles, held, turned, pose))
+    return cases

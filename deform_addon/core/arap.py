@@ -11,6 +11,10 @@ Each step fits every R_i to the triangles around it (local) and solves ``K_ff p_
 (global, K the cotangent Laplacian factored once at bind, ``b_a = sum_(t at a) Rbar_t sum_(edges ab
 of t) c_t,ab (s_a - s_b)``, Rbar_t the mean of the rotations of t's corners).
 
+Below ``COARSE_ABOVE`` free vertices (``deformer``), the steps run from two starts side by side, the
+handles' blended rotations and the rest, and the result is the one that folds fewer triangles
+(``RivalStarts``): a handle turned in place needs the second.
+
 The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of Horn's symmetric
 4x4 matrix of the covariance, found by a few power iterations that start from the last step's
 quaternion (rotations change little from step to step). The edges around a vertex of a flat region
@@ -38,6 +42,7 @@ from .bilaplacian import restrict
 from .coarse import CoarseRigid
 from .normals import VertexNormals
 from .parallel import Beside, in_pieces, piece_bounds, run_together
+from .quality import folded_triangles
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
@@ -104,6 +109,8 @@ class RigidRefinement:
         kept = (local >= 0).all(axis=1)
         weights = np.asarray(triangle_weights)[kept]
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
+        self._triangles, self._weights = local[kept], weights  # for ``energy``
+        self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
@@ -144,6 +151,35 @@ class RigidRefinement:
         for _ in range(iterations):
             iterate.step()
         return iterate.free_positions
+
+    @property
+    def rest_free(self):
+        """The ``(3, n_f)`` rest positions of the free vertices (a view)."""
+        return self._rest[:, : len(self.free)]
+
+    def energy(self, positions, quaternions):
+        """Return the spokes-and-rims energy (the module's sum, without Smooth ARAP's term) of
+        ``(3, n)`` positions of the vertices used (free first), each R_i fitted to them again from the
+        ``(4, n)`` quaternions of the last step: what two starts of one problem are compared by.
+
+        Summed by triangle: ``3 sum_t sum_e c |p_e|^2 + 3 sum_t sum_e c |s_e|^2 - 2 sum_i tr(R_i^T C_i)``,
+        with ``C_i`` the sum of ``sum_e c p_e s_e^T`` over the triangles at i.
+        """
+        rotations, _ = self._fit_rotations(np.ascontiguousarray(positions), quaternions)
+        corners = self._triangles
+        # the edge opposite each corner, as libigl orders the half cotangents: [1, 2], [2, 0], [0, 1]
+        tail, head = corners[:, [1, 2, 0]], corners[:, [2, 0, 1]]
+        deformed = (positions[:, head] - positions[:, tail]).transpose(1, 2, 0)  # (m, 3 edges, 3)
+        rest = (self._rest[:, head] - self._rest[:, tail]).transpose(1, 2, 0)
+        weights = self._weights
+        lengths = (weights[:, :, None] * (deformed**2 + rest**2)).sum()
+        by_triangle = np.matmul((weights[:, :, None] * deformed).transpose(0, 2, 1), rest).reshape(-1, 9)
+        n = positions.shape[1]
+        by_vertex = np.stack(
+            [np.bincount(corners.ravel(), np.repeat(by_triangle[:, k], 3), minlength=n) for k in range(9)]
+        )  # (9, n): C_i, row a 3 + b
+        turned = (rotations.reshape(9, n) * by_vertex).sum()
+        return float(3 * lengths - 2 * turned)
 
     def _fit_rotations(self, p, quaternions):
         """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``
@@ -235,6 +271,14 @@ class RigidIterate:
         self._positions[:, : self._n_free] = system.factor.solve(system._right_side(rotations, self._fixed_part)).T
         self.steps += 1
 
+    def energy(self):
+        """Return the spokes-and-rims energy of the positions after the steps so far (``RigidRefinement.energy``)."""
+        return self._system.energy(self._positions, self._quaternions)
+
+    def folds(self):
+        """Return how many triangles of the steps' positions are folded (``quality.folded_triangles``)."""
+        return folded_triangles(self._positions.T, self._system._triangles)
+
     def retarget(self, fixed_t, turn_free=None, turn_fixed=None, shift=None):
         """Move the fixed vertices to new ``(3, n_c)`` targets; the next step starts from the state the
         last one left.
@@ -253,6 +297,66 @@ class RigidIterate:
             turn = np.hstack([turn_free, turn_fixed[:, fixed_used]])
             self._quaternions = quaternion_product(turn, self._quaternions)
         self._impose_first = self._impose_first and self.steps == 0
+
+
+class RivalStarts:
+    """Two ``RigidIterate`` of one problem from different starts, stepped side by side; after
+    ``decide_after`` steps (or at a retarget), the one with fewer folded triangles, then the lower
+    energy (``RigidRefinement.energy``), goes on alone.
+
+    No one start suits every pose. The handles' rotations blended over the free region turn a twist
+    instead of pinching it, but for a handle turned in place (an Empty rotated with R) they spread
+    the turn over the whole body, and the steps then stop far from the minimum: on libigl's
+    tutorial meshes the energy was 2 to 3 times ARAP's, and up to 13 triangles folded where ARAP's
+    folded none. Started from rest, as libigl starts, the same steps fold some twists instead.
+    Judged by energy alone, the rest start won twists it folded, so folds come first. The first
+    iterate (the blended start) wins ties. It has ``RigidIterate``'s interface: until the decision,
+    its positions are the first's.
+    """
+
+    def __init__(self, iterates, decide_after):
+        self._iterates = list(iterates)
+        self._decide_after = decide_after
+        if decide_after == 0:
+            self._decide()
+
+    @property
+    def system(self):
+        return self._iterates[0].system
+
+    @property
+    def steps(self):
+        return self._iterates[0].steps
+
+    @property
+    def free_positions(self):
+        return self._iterates[0].free_positions
+
+    @property
+    def decided(self):
+        """True once one iterate is left."""
+        return len(self._iterates) == 1
+
+    def step(self):
+        for iterate in self._iterates:
+            iterate.step()
+        if not self.decided and self.steps >= self._decide_after:
+            self._decide()
+
+    def retarget(self, *args, **kwargs):
+        self._decide()  # a drag goes on from the better of the two
+        self._iterates[0].retarget(*args, **kwargs)
+
+    def _decide(self):
+        if self.decided:
+            return
+        # fewer folds first (what an artist sees), then the lower energy
+        folds = [iterate.folds() for iterate in self._iterates]
+        fewest = [iterate for iterate, count in zip(self._iterates, folds, strict=True) if count == min(folds)]
+        if len(fewest) > 1:
+            energies = [iterate.energy() for iterate in fewest]
+            fewest = [fewest[int(np.argmin(energies))]]
+        self._iterates = fewest
 
 
 class _SpokesAndRims:

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import nogil_solve
-from .arap import RigidIterate, RigidRefinement
+from .arap import RigidIterate, RigidRefinement, RivalStarts
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
@@ -588,7 +588,9 @@ class Deformer:
 
         The first step takes the handles' rotations blended with the basis's weights (a twist then
         turns instead of pinching, and the start positions do not matter), or on a large mesh the
-        rotations the coarse problem settles on from those; the others fit them.
+        rotations the coarse problem settles on from those; the others fit them. Below
+        ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
+        of lower energy (``arap.RivalStarts``: a handle turned in place).
         """
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
@@ -596,7 +598,12 @@ class Deformer:
         start_fixed = self._own_handle_rotations(handles)
         if system.coarse is None:
             start_free = blended_rotations(transforms, self._phi_t[3::4])
-            return RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed), None
+            blended = RigidIterate(system, work[:, : len(self._free)], fixed_t, start_free, start_fixed)
+            steps = self._full_steps(surface)
+            if steps == 0:  # the result is the start: the linear B'
+                return blended, None
+            from_rest = RigidIterate(system, system.rest_free, fixed_t)  # rotations fitted to the rest
+            return RivalStarts([blended, from_rest], steps), None
         coarse = CoarseIterate(
             system.coarse,
             fixed_t[:, system.fixed_used],

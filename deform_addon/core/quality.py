@@ -50,9 +50,11 @@ def folded_triangles(positions, triangles):
     """
     a, b, c = (positions[triangles[:, k]] for k in range(3))
     face_normals = np.cross(b - a, c - a)
-    at_vertex = np.zeros_like(positions)
-    for k in range(3):
-        np.add.at(at_vertex, triangles[:, k], face_normals)
+    corners = triangles.ravel()
+    at_vertex = np.stack(
+        [np.bincount(corners, np.repeat(face_normals[:, axis], 3), minlength=len(positions)) for axis in range(3)],
+        axis=1,
+    )
     around = at_vertex[triangles].sum(axis=1)
     return int(((face_normals * around).sum(axis=1) < 0).sum())
 

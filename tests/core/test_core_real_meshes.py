@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks.bench_real import igl_arap
-from benchmarks.real_cases import other_real_cases, read_dmat, surface_region
+from benchmarks.real_cases import other_real_cases, read_dmat, surface_region, turned_in_place_cases
 from deform_addon.core import Deformer
 from deform_addon.core.quality import measure
 from deform_addon.core.smooth_rest import default_detail_size
@@ -65,3 +65,19 @@ def test_a_surface_region_follows_the_edges_not_the_straight_line():
     joint = [[0, 1, 11], [1, 12, 11]]
     region = surface_region(vertices, np.array(strip_edges + joint), seed=10, radius=0.45)
     assert region[6:11].all() and not region[11:].any()
+
+
+@pytest.mark.parametrize("degrees", [90, 150])
+@pytest.mark.parametrize("index", [0, 1])
+def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(index, degrees):
+    """An Empty rotated with R where it stands: the handles' blended rotations spread the turn over
+    the whole body, and the steps from them alone folded up to 13 triangles on the cheburashka where
+    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``)."""
+    case = turned_in_place_cases(degrees)[index]
+    size = default_detail_size(case.vertices, case.triangles)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
+    ours = quality(case, deformer.deform(case.pose))
+    reference = quality(case, igl_arap(case))
+    assert ours.folded <= reference.folded
+    assert ours.largest <= 1.1 * reference.largest
+    assert ours.handle_miss <= 1e-12
