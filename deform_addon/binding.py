@@ -27,6 +27,7 @@ from .checks import (
     handle_signature,
     handle_weights,
     unheld_handles,
+    unstored_sentence,
 )
 from .core import Deformer, parallel
 from .core.deformer import handles_without_vertex_warning
@@ -95,6 +96,10 @@ class _BindRequest:
             raise ValueError(f"{ob.name} has no faces: Detail Deform needs a surface mesh.")
         self._triangles = triangles
         self.weights, self.problems = handle_weights(ob)
+        unstored = mesh_data.unstored_vertices(mesh) if self.stored else None
+        self.refilled = unstored is not None and bool(unstored.any())  # stored again whole at the bind
+        if self.refilled:
+            self.problems.append(unstored_sentence(ob.name, int(unstored.sum()), "are bound where they are now"))
         self.weights_hash = f"{zlib.crc32(np.ascontiguousarray(self.weights)):08x}"
         self.group_names = [item.vertex_group for item in settings.handles]
         self.name = ob.name
@@ -149,7 +154,7 @@ def _finish_bind(ob, request, deformer, evaluate):
         settings["detail_size"] = request.detail_size  # as stored, without the update that switches Auto off
     if relations.sync(ob, keep=True) and evaluate:
         relations.evaluate_targets(bpy.context)  # hidden targets where the frame puts them, before their bind poses
-    if not request.stored:
+    if not request.stored or request.refilled:
         mesh_data.store_rest(mesh, request.rest)
     mesh.detail_deform_owner = ob.name  # its Alt+D copies share the mesh, flagged bound too (``checks``)
     passed_over = take_new_bind_poses(ob, retake_unusable=True, forget_targetless=evaluate)  # evaluate: a Bind

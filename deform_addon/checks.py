@@ -68,6 +68,14 @@ def check_rest_fits(ob):
         )
 
 
+def unstored_sentence(name, count, what_happens):
+    """Return the sentence about ``count`` vertices of object ``name`` without a stored rest place."""
+    return (
+        f"{count} vertices of {name} have no stored rest shape (added in Edit Mode or joined since "
+        f"Bind): they {what_happens}."
+    )
+
+
 def other_bound_users(ob):
     """Return the other mesh objects bound to ob's mesh (Alt+D duplicates share it, and its rest).
 

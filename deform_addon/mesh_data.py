@@ -11,6 +11,9 @@ import numpy as np
 
 #: The point attribute that holds the rest shape S of a bound mesh.
 REST_ATTRIBUTE = "detail_deform_rest"
+#: True at every vertex the rest shape was stored for. A vertex made in Edit Mode since, or joined
+#: from a mesh that had no rest (Ctrl+J), takes the attributes' default, False, and its zero rest.
+REST_KEPT_ATTRIBUTE = "detail_deform_rest_kept"
 
 
 def shown_key(mesh):
@@ -144,13 +147,31 @@ def topology_fingerprint(mesh):
 
 
 def read_rest(mesh, name=REST_ATTRIBUTE):
-    """Return the stored ``(n, 3)`` float32 rest shape (attribute ``name``), or None when the mesh holds none."""
+    """Return the stored ``(n, 3)`` float32 rest shape (attribute ``name``), or None when the mesh holds none.
+
+    The rest shape's vertices that have none stored (``unstored_vertices``) take where they are now.
+    """
     attribute = mesh.attributes.get(name)
     if attribute is None or attribute.domain != "POINT" or attribute.data_type != "FLOAT_VECTOR":
         return None
     rest = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     attribute.data.foreach_get("vector", rest)
-    return rest.reshape(-1, 3)
+    rest = rest.reshape(-1, 3)
+    unstored = unstored_vertices(mesh) if name == REST_ATTRIBUTE else None
+    if unstored is not None and unstored.any():
+        rest[unstored] = read_positions(mesh)[unstored]
+    return rest
+
+
+def unstored_vertices(mesh):
+    """Return the ``(n,)`` bool mask of the vertices the stored rest shape holds no place for, or
+    None where the mesh keeps no such record (stored before 0.3.8: every vertex counts as stored)."""
+    attribute = mesh.attributes.get(REST_KEPT_ATTRIBUTE)
+    if attribute is None or attribute.domain != "POINT" or attribute.data_type != "BOOLEAN":
+        return None
+    kept = np.empty(len(mesh.vertices), dtype=bool)
+    attribute.data.foreach_get("value", kept)
+    return ~kept
 
 
 def store_rest(mesh, positions, name=REST_ATTRIBUTE):
@@ -158,13 +179,17 @@ def store_rest(mesh, positions, name=REST_ATTRIBUTE):
     drop_rest(mesh, name)
     attribute = mesh.attributes.new(name, "FLOAT_VECTOR", "POINT")
     attribute.data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+    if name == REST_ATTRIBUTE:
+        kept = mesh.attributes.new(REST_KEPT_ATTRIBUTE, "BOOLEAN", "POINT")
+        kept.data.foreach_set("value", np.ones(len(mesh.vertices), dtype=bool))
 
 
 def drop_rest(mesh, name=REST_ATTRIBUTE):
-    """Remove the rest shape attribute ``name``, if any."""
-    attribute = mesh.attributes.get(name)
-    if attribute is not None:
-        mesh.attributes.remove(attribute)
+    """Remove the rest shape attribute ``name`` (and for the rest shape, its record of vertices), if any."""
+    for dropped in (name, REST_KEPT_ATTRIBUTE) if name == REST_ATTRIBUTE else (name,):
+        attribute = mesh.attributes.get(dropped)
+        if attribute is not None:
+            mesh.attributes.remove(attribute)
 
 
 def group_weights(ob, group_names):

@@ -5,7 +5,7 @@ the shape the mesh shows as its new rest. The handles, their vertex groups and E
 """
 
 from . import cache, mesh_data, relations, shape_keys
-from .checks import check_mesh_object, check_rest_fits, other_bound_users
+from .checks import check_mesh_object, check_rest_fits, other_bound_users, unstored_sentence
 from .poses import forget_bind_pose
 from .space import remember_space, watch
 
@@ -29,11 +29,15 @@ def reset(ob):
     settings = ob.detail_deform
     was_following = settings.follow_empties
     settings.follow_empties = False  # else the next frame or Empty move deforms it again
+    unstored = mesh_data.unstored_vertices(ob.data)
     shape_keys.write(ob, rest)
     if settings.is_bound:
         remember_space(ob, rest)
     cache.forget_shown(ob)
-    return FOLLOW_OFF if was_following else None
+    said = [FOLLOW_OFF] if was_following else []
+    if unstored is not None and unstored.any():
+        said.append(unstored_sentence(ob.name, int(unstored.sum()), "keep their place"))
+    return " ".join(said) or None
 
 
 def unbind(ob):

@@ -8,6 +8,8 @@ from blender_scene import (
     activate,
     core_options,
     evaluated_positions,
+    grid,
+    mesh_object,
     parent_in_place,
     positions,
     select_in_edit_mode,
@@ -289,6 +291,56 @@ def test_an_applied_topology_modifier_refuses_reset_unbind_and_bind(empty_scene,
     assert ob.detail_deform.is_bound
     assert bpy.ops.object.detail_deform_apply() == {"FINISHED"}  # the way out: keep the shape
     assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+
+
+@pytest.mark.parametrize("then", ["reset", "bind"])
+def test_vertices_made_since_bind_keep_their_place_not_a_zero_rest(empty_scene, then, capfd):
+    """Four vertices deleted and a plane of four added in Edit Mode: the count is the same, but the new
+    vertices have no stored rest (the attribute's default is zero), and must not go to the origin."""
+    import bmesh
+
+    ob, empty, vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    move(empty, 0.3)
+    bpy.ops.object.detail_deform_update()
+    bpy.ops.object.mode_set(mode="EDIT")
+    mesh = bmesh.from_edit_mesh(ob.data)
+    mesh.verts.ensure_lookup_table()
+    bmesh.ops.delete(mesh, geom=[mesh.verts[i] for i in (100, 101, 102, 103)], context="VERTS")
+    bmesh.update_edit_mesh(ob.data)
+    bpy.ops.mesh.select_all(action="DESELECT")
+    bpy.ops.mesh.primitive_plane_add(size=0.2, location=(3.0, 3.0, 0.0))
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert len(ob.data.vertices) == len(vertices)
+    plane = np.flatnonzero(np.linalg.norm(positions(ob) - [3.0, 3.0, 0.0], axis=1) < 0.5)
+    before = positions(ob)[plane]
+    assert len(plane) == 4
+    assert getattr(bpy.ops.object, f"detail_deform_{then}")() == {"FINISHED"}
+    np.testing.assert_array_equal(positions(ob)[plane], before)
+    assert "4 vertices of Grid have no stored rest shape" in capfd.readouterr().out
+    if then == "reset":  # the grid's own vertices back at rest (the plane took the deleted ones' places)
+        kept = np.setdiff1d(np.arange(len(vertices)), plane)
+        np.testing.assert_allclose(positions(ob)[kept], vertices[kept], atol=1e-6)
+
+
+def test_a_mesh_joined_into_a_never_bound_one_binds_where_it_shows(empty_scene, glue):
+    """Ctrl+J of a bound grid into an unbound mesh brings the rest attribute, zero at the active mesh's own vertices."""
+    ob, empty, _vertices = two_handle_grid()
+    bpy.ops.object.detail_deform_bind()
+    small, quads = grid(11)
+    other = mesh_object("Other", small + [0.0, 3.0, 0.0], quads)
+    bpy.ops.object.select_all(action="DESELECT")
+    ob.select_set(True)
+    other.select_set(True)
+    bpy.context.view_layer.objects.active = other
+    bpy.ops.object.join()
+    shown = positions(other)
+    for name, target in (("fixed", None), ("tip", empty)):
+        item = other.detail_deform.handles.add()
+        item.vertex_group, item.empty = name, target
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
+    np.testing.assert_allclose(positions(other), shown, atol=1e-6)
+    assert not glue.mesh_data.unstored_vertices(other.data).any()  # stored whole now
 
 
 # ------------------------------------------------------------------ 5: a mesh shared by objects
