@@ -111,6 +111,10 @@ class RigidRefinement:
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
         self._triangles, self._weights = local[kept], weights  # for ``energy``
         self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
+        # the edge opposite each corner, as libigl orders the half cotangents: [1, 2], [2, 0], [0, 1]
+        self._edge_tails, self._edge_heads = self._triangles[:, [1, 2, 0]], self._triangles[:, [2, 0, 1]]
+        rest_edges = self._rest.T[self._edge_heads] - self._rest.T[self._edge_tails]
+        self._rest_lengths = float((weights * (rest_edges**2).sum(axis=2)).sum())
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
@@ -162,24 +166,18 @@ class RigidRefinement:
         ``(3, n)`` positions of the vertices used (free first), each R_i fitted to them again from the
         ``(4, n)`` quaternions of the last step: what two starts of one problem are compared by.
 
-        Summed by triangle: ``3 sum_t sum_e c |p_e|^2 + 3 sum_t sum_e c |s_e|^2 - 2 sum_i tr(R_i^T C_i)``,
-        with ``C_i`` the sum of ``sum_e c p_e s_e^T`` over the triangles at i.
+        Each triangle holds its edges to each of its three corners' rotations: ``3 sum_t sum_e c
+        (|p_e|^2 + |s_e|^2) - 2 sum_i tr(R_i C_i)``, with ``C_i`` the covariance the fit reads
+        (``sum c s_e p_e^T`` over the triangles at i, without the normal that makes it full rank).
         """
-        rotations, _ = self._fit_rotations(np.ascontiguousarray(positions), quaternions)
-        corners = self._triangles
-        # the edge opposite each corner, as libigl orders the half cotangents: [1, 2], [2, 0], [0, 1]
-        tail, head = corners[:, [1, 2, 0]], corners[:, [2, 0, 1]]
-        deformed = (positions[:, head] - positions[:, tail]).transpose(1, 2, 0)  # (m, 3 edges, 3)
-        rest = (self._rest[:, head] - self._rest[:, tail]).transpose(1, 2, 0)
-        weights = self._weights
-        lengths = (weights[:, :, None] * (deformed**2 + rest**2)).sum()
-        by_triangle = np.matmul((weights[:, :, None] * deformed).transpose(0, 2, 1), rest).reshape(-1, 9)
-        n = positions.shape[1]
-        by_vertex = np.stack(
-            [np.bincount(corners.ravel(), np.repeat(by_triangle[:, k], 3), minlength=n) for k in range(9)]
-        )  # (9, n): C_i, row a 3 + b
-        turned = (rotations.reshape(9, n) * by_vertex).sum()
-        return float(3 * lengths - 2 * turned)
+        positions = np.ascontiguousarray(positions)
+        rotations, _ = self._fit_rotations(positions, quaternions)
+        by_row = positions.T
+        deformed = by_row[self._edge_heads] - by_row[self._edge_tails]  # (m, 3 edges, 3)
+        lengths = float((self._weights * (deformed**2).sum(axis=2)).sum()) + self._rest_lengths
+        covariance = self._energy.covariances_numpy(positions)  # C_i[a, b] = sum c s_a p_b
+        turned = float(np.einsum("ban,abn->", rotations, covariance))  # sum_i tr(R_i C_i)
+        return 3 * lengths - 2 * turned
 
     def _fit_rotations(self, p, quaternions):
         """Return the ``(3, 3, n)`` best rotations R_i (R[a, b] by vertex) for positions ``(3, n)``
