@@ -9,7 +9,9 @@ flaws a user meets first. The scenes (``data/real``, credited in ``data/README.m
   group 2 forward by 25;
 - the armadillo with its feet fixed and a hand pulled up, or the head pulled sideways, by 15 to 20% of
   the box diagonal (regions grown along the surface from a seed vertex);
-- the course's hand and camel head grabbed the same way, and a turn (a handle rotated in place).
+- the course's hand and camel head grabbed the same way, and a turn (a handle rotated in place);
+- the bunny, the cheburashka and the armadillo with one end held and the other turned 150 degrees
+  in place, across the line between them (``turned_in_place_cases``).
 
 ``real_cases()`` lists the benchmark's scenes; ``other_real_cases()`` lists more of the same kinds
 that the tests use (against tuning to the table).
@@ -162,6 +164,7 @@ def real_cases():
         armadillo_head_case(),
         hand_finger_case(),
         armadillo_turn_case(),
+        *turned_in_place_cases(150, ("bunny", "cheburashka", "armadillo")),
     ]
 
 
@@ -197,14 +200,18 @@ def other_real_cases():
     ]
 
 
-def turned_in_place_cases(degrees=150):
-    """A handle turned in place, as an Empty rotated with R: one end of the bunny and of the
-    cheburashka (the extremes of the longest principal axis, regions a tenth of the box diagonal
-    along the surface) held, the other turned by ``degrees`` about its centroid, across the line
-    between the two. For the tests: the start of the rigid steps matters most here.
+TURNED_IN_PLACE = {"bunny": "bunny.off", "cheburashka": "cheburashka.off", "armadillo": "armadillo.obj"}
+
+
+def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
+    """A handle turned in place, as an Empty rotated with R: one end of each mesh (of
+    ``TURNED_IN_PLACE``; the extremes of the longest principal axis, regions a tenth of the box
+    diagonal along the surface) held, the other turned by ``degrees`` about its centroid, across the
+    line between the two. The start of the rigid steps matters most here.
     """
     cases = []
-    for label, file_name in (("bunny", "bunny.off"), ("cheburashka", "cheburashka.off")):
+    for label in meshes:
+        file_name = TURNED_IN_PLACE[label]
         vertices, triangles = real_mesh(file_name)
         centred = vertices - vertices.mean(axis=0)
         _, axes = np.linalg.eigh(centred.T @ centred)  # columns, the largest last
