@@ -42,7 +42,6 @@ from .bilaplacian import restrict
 from .coarse import CoarseRigid
 from .normals import VertexNormals
 from .parallel import Beside, in_pieces, piece_bounds, run_together
-from .quality import folded_triangles
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
@@ -111,6 +110,7 @@ class RigidRefinement:
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
         self._triangles, self._weights = local[kept], weights  # for ``energy``
         self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
+        self._rest_folds = self._incidence = None
         # the edge opposite each corner, as libigl orders the half cotangents: [1, 2], [2, 0], [0, 1]
         self._edge_tails, self._edge_heads = self._triangles[:, [1, 2, 0]], self._triangles[:, [2, 0, 1]]
         rest_edges = self._rest.T[self._edge_heads] - self._rest.T[self._edge_tails]
@@ -160,6 +160,28 @@ class RigidRefinement:
     def rest_free(self):
         """The ``(3, n_f)`` rest positions of the free vertices (a view)."""
         return self._rest[:, : len(self.free)]
+
+    def folds(self, positions):
+        """Return how many triangles of ``(3, n)`` positions of the vertices used are folded: as
+        ``quality.folded_triangles`` counts them, each triangle's normal against the normals summed
+        at its corners, here through the triangles' incidence matrix (a fifth of the time)."""
+        if self._incidence is None:
+            corners = self._triangles
+            columns = np.repeat(np.arange(len(corners)), 3)
+            self._incidence = sp.csr_matrix(
+                (np.ones(corners.size), (corners.ravel(), columns)), shape=(positions.shape[1], len(corners))
+            )
+        a, b, c = (positions[:, self._triangles[:, k]] for k in range(3))  # (3, m) each
+        u, v = b - a, c - a
+        normals = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+        around = self._incidence.T @ (self._incidence @ normals.T)  # (m, 3): the normals at its corners
+        return int(((normals.T * around).sum(axis=1) < 0).sum())
+
+    def rest_folds(self):
+        """Return how many triangles of the rest shape count as folded (``folds``)."""
+        if self._rest_folds is None:
+            self._rest_folds = self.folds(self._rest)
+        return self._rest_folds
 
     def energy(self, positions, quaternions):
         """Return the spokes-and-rims energy (the module's sum, without Smooth ARAP's term) of
@@ -274,8 +296,8 @@ class RigidIterate:
         return self._system.energy(self._positions, self._quaternions)
 
     def folds(self):
-        """Return how many triangles of the steps' positions are folded (``quality.folded_triangles``)."""
-        return folded_triangles(self._positions.T, self._system._triangles)
+        """Return how many triangles of the steps' positions are folded (``RigidRefinement.folds``)."""
+        return self._system.folds(self._positions)
 
     def retarget(self, fixed_t, turn_free=None, turn_fixed=None, shift=None):
         """Move the fixed vertices to new ``(3, n_c)`` targets; the next step starts from the state the
@@ -355,6 +377,54 @@ class RivalStarts:
             energies = [iterate.energy() for iterate in fewest]
             fewest = [fewest[int(np.argmin(energies))]]
         self._iterates = fewest
+
+
+class RestFallback:
+    """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
+    rotations, whose last step also checks its result: where it folds triangles the rest does not,
+    ``steps`` steps from the rest follow, and the result of fewer folds is kept.
+
+    The coarse problem starts from the handles' rotations blended over the body, and a handle
+    turned far in place (150 degrees on the armadillo) can swing the whole body round: 8 folded
+    triangles where libigl's ARAP folds 2. Steps from the rest keep the body still (2 there), at
+    the cost of a few full steps, taken only where the coarse result folds. It has
+    ``RigidIterate``'s interface; ``steps`` counts the first iterate's.
+    """
+
+    def __init__(self, iterate, fixed_t, steps, last_step):
+        self._iterate = self._kept = iterate
+        self._fixed_t = np.array(fixed_t)
+        self._steps_from_rest = steps
+        self._last_step = last_step
+
+    @property
+    def system(self):
+        return self._iterate.system
+
+    @property
+    def steps(self):
+        return self._iterate.steps
+
+    @property
+    def free_positions(self):
+        return self._kept.free_positions
+
+    def step(self):
+        self._iterate.step()
+        self._kept = self._iterate
+        if self._iterate.steps != self._last_step:
+            return
+        folds = self._iterate.folds()
+        if folds <= self.system.rest_folds():
+            return
+        from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
+        for _ in range(self._steps_from_rest):
+            from_rest.step()
+        if from_rest.folds() < folds:
+            self._kept = from_rest
+
+    def retarget(self, *args, **kwargs):
+        self._iterate.retarget(*args, **kwargs)
 
 
 class _SpokesAndRims:

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import nogil_solve
-from .arap import RigidIterate, RigidRefinement, RivalStarts
+from .arap import RestFallback, RigidIterate, RigidRefinement, RivalStarts
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
@@ -98,6 +98,11 @@ FINE_STEPS = 1
 
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
+
+#: From ``COARSE_ABOVE`` to this many free vertices, a coarse result that folds triangles the rest
+#: does not is checked against ``rigid_iterations`` full steps from the rest (``arap.RestFallback``).
+#: Counting the folds takes about 10 ms a move at 43k vertices; above, the coarse result stands.
+FALLBACK_BELOW = 100_000
 
 #: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
 #: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
@@ -612,9 +617,11 @@ class Deformer:
         )
         for _ in range(COARSE_STEPS):
             coarse.step()
-        return RigidIterate(
-            system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed
-        ), coarse
+        iterate = RigidIterate(system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed)
+        steps = self._full_steps(surface)
+        if len(self._free) < FALLBACK_BELOW and steps > 0:
+            return RestFallback(iterate, fixed_t, self.rigid_iterations, steps), coarse
+        return iterate, coarse
 
     def _full_steps(self, surface):
         """Return how many steps of the full problem a rigid move of ``surface`` takes."""
