@@ -163,7 +163,8 @@ def _finish_bind(ob, request, deformer, evaluate):
     unheld = unheld_handles(request.group_names, request.weights, request.layout.blend_handles, deformer.empty_handles)
     told_by_core = handles_without_vertex_warning(deformer.empty_handles)
     warnings = request.problems + unheld + passed_over + [w for w in deformer.warnings if w != told_by_core]
-    rebuilt = not evaluate and request.signature == settings.handle_signature  # not a Bind, nor new handles
+    # not a Bind, nor new handles (the names compared: 0.3.7 kept no group indices)
+    rebuilt = not evaluate and _names_of(request.signature) == _names_of(settings.handle_signature)
     if rebuilt and settings.weights_hash not in ("", request.weights_hash):
         warnings.append(WEIGHTS_CHANGED)
     settings.weights_hash = request.weights_hash
@@ -319,6 +320,8 @@ def ensure_binding(ob, wait=True):
     same_faces = (
         binding is not None and binding.fingerprint == settings.topology_hash and binding.topology.same_as(ob.data)
     )  # a comparison, cheaper than the checksum
+    if wait and same_faces and not _matches_the_data(binding, ob) and _only_groups_renumbered(binding, ob):
+        binding.signature = settings.handle_signature = handle_signature(ob)
     if same_faces and _matches_the_data(binding, ob):
         take_new_bind_poses(ob)  # an Empty set without the property's update (a driver, an override)
         return binding
@@ -342,6 +345,25 @@ def ensure_binding(ob, wait=True):
     cache.keep_preparation(ob, Preparation(_BindRequest(ob)))
     tell(ob, preparing_sentence(ob))
     return None
+
+
+def _only_groups_renumbered(binding, ob):
+    """Return True if ob's handle groups changed their indices only (another group deleted or the
+    groups sorted), and their weights are the bound ones: no rebind is needed then. Reading the
+    weights takes a second at a million vertices, a rebind twenty (the live paths, which must not
+    stop Blender for that second, rebuild beside it instead)."""
+    settings = ob.detail_deform
+    if binding.stamp != settings.bind_stamp or binding.detail_setting != detail_setting(settings):
+        return False
+    if _names_of(binding.signature) != _names_of(handle_signature(ob)):
+        return False
+    weights, _ = handle_weights(ob)
+    return f"{zlib.crc32(np.ascontiguousarray(weights)):08x}" == settings.weights_hash
+
+
+def _names_of(signature):
+    """Return the handles' group names (and which are missing) of a ``handle_signature``."""
+    return [part.rsplit(" #", 1)[0] for part in signature.split("\x1f")]
 
 
 #: How the panel's line begins while a binding is rebuilt beside the main thread (``preparing_sentence``).

@@ -105,9 +105,10 @@ class LiveSession:
         if ob is not None and not ob.detail_deform.follow_empties:
             stop_preparing(ob)
 
-    def header(self):
-        """Return the text for the 3D View header while the session runs."""
-        keys = "Enter/Space: keep   Esc/Right-click: restore"
+    def header(self, right_cancels=True):
+        """Return the text for the 3D View header while the session runs (right_cancels: whether a
+        right click restores, ``_right_cancels``)."""
+        keys = "Enter/Space: keep   " + ("Esc/Right-click: restore" if right_cancels else "Esc: restore")
         ob = self.object()
         binding = cache.get(ob) if ob is not None else None
         if binding is None:
@@ -160,7 +161,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
             return {"CANCELLED"}
         self._timer = context.window_manager.event_timer_add(1 / 60, window=context.window)
         context.window_manager.modal_handler_add(self)
-        self._set_header(context, self._session.header())
+        self._set_header(context, self._session.header(_right_cancels(context)))
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
@@ -171,7 +172,7 @@ class OBJECT_OT_detail_deform_live(bpy.types.Operator):
                 status = f"an unexpected {type(error).__name__}: {error}"
             self._report_warnings()
             if status == "updated" or (status == "idle" and self._session.preparing()):
-                self._set_header(context, self._session.header())
+                self._set_header(context, self._session.header(_right_cancels(context)))
             elif status != "idle":
                 self._finish(context)
                 self.report({"WARNING"}, f"Live editing ended: {status}")

@@ -146,10 +146,11 @@ def topology_fingerprint(mesh):
     return Topology(mesh).fingerprint()
 
 
-def read_rest(mesh, name=REST_ATTRIBUTE):
+def read_rest(mesh, name=REST_ATTRIBUTE, fill=True):
     """Return the stored ``(n, 3)`` float32 rest shape (attribute ``name``), or None when the mesh holds none.
 
-    The rest shape's vertices that have none stored (``unstored_vertices``) take where they are now.
+    fill: the rest shape's vertices that have none stored (``unstored_vertices``) take where they
+    are now (else they keep the attribute's value, to be carried along as it is).
     """
     attribute = mesh.attributes.get(name)
     if attribute is None or attribute.domain != "POINT" or attribute.data_type != "FLOAT_VECTOR":
@@ -157,7 +158,7 @@ def read_rest(mesh, name=REST_ATTRIBUTE):
     rest = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     attribute.data.foreach_get("vector", rest)
     rest = rest.reshape(-1, 3)
-    unstored = unstored_vertices(mesh) if name == REST_ATTRIBUTE else None
+    unstored = unstored_vertices(mesh) if fill and name == REST_ATTRIBUTE else None
     if unstored is not None and unstored.any():
         rest[unstored] = read_positions(mesh)[unstored]
     return rest
@@ -174,14 +175,18 @@ def unstored_vertices(mesh):
     return ~kept
 
 
-def store_rest(mesh, positions, name=REST_ATTRIBUTE):
-    """Store ``(n, 3)`` positions as the rest shape attribute ``name`` (replacing any stored one)."""
+def store_rest(mesh, positions, name=REST_ATTRIBUTE, unstored=None):
+    """Store ``(n, 3)`` positions as the rest shape attribute ``name`` (replacing any stored one).
+
+    unstored: for the rest shape, the ``(n,)`` bool mask of vertices still without one (carried
+    along by a change of space), else every vertex counts as stored.
+    """
     drop_rest(mesh, name)
     attribute = mesh.attributes.new(name, "FLOAT_VECTOR", "POINT")
     attribute.data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
     if name == REST_ATTRIBUTE:
-        kept = mesh.attributes.new(REST_KEPT_ATTRIBUTE, "BOOLEAN", "POINT")
-        kept.data.foreach_set("value", np.ones(len(mesh.vertices), dtype=bool))
+        kept = np.ones(len(mesh.vertices), dtype=bool) if unstored is None else ~np.asarray(unstored)
+        mesh.attributes.new(REST_KEPT_ATTRIBUTE, "BOOLEAN", "POINT").data.foreach_set("value", kept)
 
 
 def drop_rest(mesh, name=REST_ATTRIBUTE):

@@ -55,8 +55,9 @@ def follow_space_change(ob):
     moved_vertices = np.abs(probe_now - probe_then).max() > tolerance
     if not (moved_vertices and np.abs(probe_now - expected).max() <= tolerance):
         return False  # the object moved (or the mesh was edited): its space is the same
-    rest = mesh_data.read_rest(ob.data).astype(np.float64)
-    mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3])
+    rest = mesh_data.read_rest(ob.data, fill=False).astype(np.float64)  # vertices with no rest stay so
+    unstored = mesh_data.unstored_vertices(ob.data)
+    mesh_data.store_rest(ob.data, rest @ change[:3, :3].T + change[:3, 3], unstored=unstored)
     shape_keys.transform_rests(ob.data, change)
     undo_change = np.linalg.inv(change)
     for item in settings.handles:

@@ -78,15 +78,21 @@ def describe(item):
 VERTEX_PARENTS = {"VERTEX", "VERTEX_3"}
 
 
-def follows_vertices_of(target, ob):
-    """Return True if ``target`` (a handle's object) moves with vertices of mesh object ``ob``.
+def follows_vertices_of(target, ob, bone=""):
+    """Return True if ``target`` (a handle's object, or its pose bone named ``bone``) moves with
+    vertices of mesh object ``ob``.
 
     That is a cycle: each write of the mesh moves the target, which moves the mesh again, and the
-    mesh runs away. Followed through parents and constraint targets: a vertex parent on ``ob``, or a
-    constraint on ``ob`` that reads its vertices (a vertex group subtarget, or Shrinkwrap). A plain
-    object parent on ``ob`` is the Hook convention, no cycle.
+    mesh runs away. Followed through parents (objects' and bones') and constraint targets: a vertex
+    parent on ``ob``, or a constraint on ``ob`` that reads its vertices (a vertex group subtarget,
+    Shrinkwrap, Geometry Attribute). A plain object parent on ``ob`` is the Hook convention, no cycle.
     """
     seen, todo = set(), [target]
+    pose_bone = target.pose.bones.get(bone) if bone and target.pose is not None else None
+    while pose_bone is not None:  # the bone's own chain, then the Armature's objects
+        if _reads_vertices(pose_bone.constraints, ob, todo):
+            return True
+        pose_bone = pose_bone.parent
     while todo:
         thing = todo.pop()
         if thing is None or thing.as_pointer() in seen:
@@ -95,17 +101,28 @@ def follows_vertices_of(target, ob):
         if thing.parent == ob and thing.parent_type in VERTEX_PARENTS:
             return True
         todo.append(thing.parent)
-        for constraint in thing.constraints:
-            other = getattr(constraint, "target", None)
-            if other == ob and (getattr(constraint, "subtarget", "") or constraint.type == "SHRINKWRAP"):
-                return True
-            todo.append(other)
+        if _reads_vertices(thing.constraints, ob, todo):
+            return True
+    return False
+
+
+#: Constraints that read a mesh target's geometry without a vertex group.
+READS_GEOMETRY = {"SHRINKWRAP", "GEOMETRY_ATTRIBUTE"}
+
+
+def _reads_vertices(constraints, ob, todo):
+    """Return True if one of ``constraints`` reads vertices of ``ob``; add their other targets to ``todo``."""
+    for constraint in constraints:
+        other = getattr(constraint, "target", None)
+        if other == ob and (getattr(constraint, "subtarget", "") or constraint.type in READS_GEOMETRY):
+            return True
+        todo.append(other)
     return False
 
 
 def check_not_following(item, ob):
     """Raise ``ValueError`` if the handle's target follows vertices of ``ob`` (``follows_vertices_of``)."""
-    if item.empty is not None and follows_vertices_of(item.empty, ob):
+    if item.empty is not None and follows_vertices_of(item.empty, ob, bone_of(item)):
         target = describe(item)
         raise ValueError(
             f"{target[0].upper()}{target[1:]} follows vertices of {ob.name} (a vertex parent or a "

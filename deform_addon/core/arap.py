@@ -110,11 +110,7 @@ class RigidRefinement:
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
         self._triangles, self._weights = local[kept], weights  # for ``energy``
         self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
-        self._rest_folds = self._incidence = None
-        # the edge opposite each corner, as libigl orders the half cotangents: [1, 2], [2, 0], [0, 1]
-        self._edge_tails, self._edge_heads = self._triangles[:, [1, 2, 0]], self._triangles[:, [2, 0, 1]]
-        rest_edges = self._rest.T[self._edge_heads] - self._rest.T[self._edge_tails]
-        self._rest_lengths = float((weights * (rest_edges**2).sum(axis=2)).sum())
+        self._rest_folds = self._incidence = self._edges = None  # made when first needed
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
@@ -194,9 +190,13 @@ class RigidRefinement:
         """
         positions = np.ascontiguousarray(positions)
         rotations, _ = self._fit_rotations(positions, quaternions)
-        by_row = positions.T
-        deformed = by_row[self._edge_heads] - by_row[self._edge_tails]  # (m, 3 edges, 3)
-        lengths = float((self._weights * (deformed**2).sum(axis=2)).sum()) + self._rest_lengths
+        if self._edges is None:  # the edge opposite each corner, as libigl orders the half cotangents
+            tails, heads = self._triangles[:, [1, 2, 0]], self._triangles[:, [2, 0, 1]]
+            rest_edges = self._rest.T[heads] - self._rest.T[tails]
+            self._edges = tails, heads, float((self._weights * (rest_edges**2).sum(axis=2)).sum())
+        tails, heads, rest_lengths = self._edges
+        deformed = positions.T[heads] - positions.T[tails]  # (m, 3 edges, 3)
+        lengths = float((self._weights * (deformed**2).sum(axis=2)).sum()) + rest_lengths
         covariance = self._energy.covariances_numpy(positions)  # C_i[a, b] = sum c s_a p_b
         turned = float(np.einsum("ban,abn->", rotations, covariance))  # sum_i tr(R_i C_i)
         return 3 * lengths - 2 * turned
@@ -370,7 +370,9 @@ class RivalStarts:
     def _decide(self):
         if self.decided:
             return
-        # fewer folds first (what an artist sees), then the lower energy
+        # a start gone non-finite never wins; then fewer folds first (what an artist sees), then the lower energy
+        finite = [it for it in self._iterates if np.isfinite(it.free_positions).all()] or self._iterates[:1]
+        self._iterates = finite
         folds = [iterate.folds() for iterate in self._iterates]
         fewest = [iterate for iterate, count in zip(self._iterates, folds, strict=True) if count == min(folds)]
         if len(fewest) > 1:
@@ -420,7 +422,7 @@ class RestFallback:
         from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
         for _ in range(self._steps_from_rest):
             from_rest.step()
-        if from_rest.folds() < folds:
+        if from_rest.folds() < folds and np.isfinite(from_rest.free_positions).all():
             self._kept = from_rest
 
     def retarget(self, *args, **kwargs):

@@ -595,7 +595,9 @@ class Deformer:
         turns instead of pinching, and the start positions do not matter), or on a large mesh the
         rotations the coarse problem settles on from those; the others fit them. Below
         ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
-        of lower energy (``arap.RivalStarts``: a handle turned in place).
+        of fewer folded triangles, then of lower energy (``arap.RivalStarts``: a handle turned in
+        place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
+        rest (``arap.RestFallback``).
         """
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
@@ -827,6 +829,9 @@ class RigidSteps:
                     self._blended = blended_rotations(self.transforms, self._cluster_weights)
         #: How many steps from the start make the full result (``Deformer.deform``'s).
         self.full_steps = deformer._full_steps("rest") if len(deformer._free) else 0
+        #: What the full result costs in steps of one start: two starts step side by side below
+        #: ``COARSE_ABOVE`` (a drag's warm steps, after the first, go on from one).
+        self.full_cost = self.full_steps * (2 if isinstance(self._iterate, RivalStarts) else 1)
 
     @property
     def steps(self):

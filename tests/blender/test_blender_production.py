@@ -321,6 +321,12 @@ def test_vertices_made_since_bind_keep_their_place_not_a_zero_rest(empty_scene, 
     if then == "reset":  # the grid's own vertices back at rest (the plane took the deleted ones' places)
         kept = np.setdiff1d(np.arange(len(vertices)), plane)
         np.testing.assert_allclose(positions(ob)[kept], vertices[kept], atol=1e-6)
+        ob.scale = (2.0, 2.0, 2.0)  # Apply Scale carries the rest along, and the record of the plane
+        bpy.context.view_layer.update()
+        bpy.ops.object.transform_apply(location=False, rotation=False, scale=True)
+        assert bpy.ops.object.detail_deform_reset() == {"FINISHED"}
+        np.testing.assert_allclose(positions(ob)[plane], 2.0 * before, atol=1e-5)
+        np.testing.assert_allclose(positions(ob)[kept], 2.0 * vertices[kept], atol=1e-5)
 
 
 def test_a_mesh_joined_into_a_never_bound_one_binds_where_it_shows(empty_scene, glue):
@@ -732,6 +738,21 @@ def test_two_handle_groups_that_swap_names_rebind_at_the_next_update(empty_scene
     lifted, held = vertices[:, 0] < -0.7, vertices[:, 0] > 0.7
     np.testing.assert_allclose(positions(ob)[lifted, 2], vertices[lifted, 2] + 0.3, atol=1e-5)
     np.testing.assert_allclose(positions(ob)[held, 2], vertices[held, 2], atol=1e-5)
+
+
+def test_groups_sorted_after_bind_keep_the_binding(empty_scene):
+    """Sorting the vertex groups renumbers the handles' groups but not their weights: no rebind."""
+    ob, empty, vertices = two_handle_grid()
+    ob.vertex_groups.new(name="aaa")  # sorted first: the handles' groups move up by one
+    bpy.ops.object.detail_deform_bind()
+    stamp = ob.detail_deform.bind_stamp
+    bpy.ops.object.vertex_group_sort(sort_type="NAME")
+    assert ob.vertex_groups["tip"].index == 2
+    move(empty, 0.3)
+    assert bpy.ops.object.detail_deform_update() == {"FINISHED"}
+    assert ob.detail_deform.bind_stamp == stamp  # the same binding
+    tip = vertices[:, 0] > 0.7
+    np.testing.assert_allclose(positions(ob)[tip, 2], vertices[tip, 2] + 0.3, atol=1e-5)
 
 
 def test_an_object_scaled_to_zero_refuses_with_a_sentence(empty_scene):

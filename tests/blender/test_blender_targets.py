@@ -405,3 +405,18 @@ def test_an_empty_that_follows_the_meshs_own_vertices_is_refused_not_run_away(em
     follower.constraints.clear()
     bpy.context.view_layer.update()
     assert bpy.ops.object.detail_deform_update() == {"FINISHED"}  # the Hook convention: no cycle
+
+
+def test_a_bone_that_follows_the_meshs_own_vertices_is_refused(empty_scene):
+    """The cycle through a bone: its Copy Location reads the handle's own group of the mesh it moves."""
+    ob, vertices, rig = rigged_tube("Cycled")
+    constraint = rig.pose.bones["Lower"].constraints.new("COPY_LOCATION")  # Upper is its child
+    constraint.target, constraint.subtarget = ob, "Upper"
+    bpy.context.view_layer.update()
+    activate(ob)
+    with pytest.raises(RuntimeError, match="The bone 'Lower' of 'Cycled rig' follows vertices of Cycled"):
+        bpy.ops.object.detail_deform_bind()
+    np.testing.assert_array_equal(positions(ob), vertices.astype(np.float32))
+    rig.pose.bones["Lower"].constraints.remove(constraint)
+    bpy.context.view_layer.update()
+    assert bpy.ops.object.detail_deform_bind() == {"FINISHED"}
