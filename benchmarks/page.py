@@ -75,7 +75,9 @@ SECTIONS = (
         "the course's hand, libigl's bunny and cheburashka), grabbed and pulled or turned, the last three "
         "with one end turned 150 degrees in place as an Empty rotated with R, with the same measures, "
         "beside libigl's ARAP (its default spokes-and-rims energy, 10 iterations from rest, the same hard "
-        "constraints) and Laplacian Deform.",
+        "constraints) and Laplacian Deform. The armadillo turned in place is the one scene where the "
+        "defaults fold more than ARAP: from 20k free vertices on, the rigid steps settle on clusters "
+        "first (see the user guide's limits).",
         sheets="real_*.png",
         sheets_show="rest, Auto detail size with Linear, the defaults (Auto, Rigid), libigl's ARAP, "
         "Laplacian Deform (3 iterations)",

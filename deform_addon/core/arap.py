@@ -110,7 +110,7 @@ class RigidRefinement:
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
         self._triangles, self._weights = local[kept], weights  # for ``energy``
         self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
-        self._rest_folds = self._incidence = self._edges = None  # made when first needed
+        self._incidence = self._edges = None  # made when first needed
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
@@ -172,12 +172,6 @@ class RigidRefinement:
         normals = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
         around = self._incidence.T @ (self._incidence @ normals.T)  # (m, 3): the normals at its corners
         return int(((normals.T * around).sum(axis=1) < 0).sum())
-
-    def rest_folds(self):
-        """Return how many triangles of the rest shape count as folded (``folds``)."""
-        if self._rest_folds is None:
-            self._rest_folds = self.folds(self._rest)
-        return self._rest_folds
 
     def energy(self, positions, quaternions):
         """Return the spokes-and-rims energy (the module's sum, without Smooth ARAP's term) of
@@ -379,54 +373,6 @@ class RivalStarts:
             energies = [iterate.energy() for iterate in fewest]
             fewest = [fewest[int(np.argmin(energies))]]
         self._iterates = fewest
-
-
-class RestFallback:
-    """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
-    rotations, whose last step also checks its result: where it folds triangles the rest does not,
-    ``steps`` steps from the rest follow, and the result of fewer folds is kept.
-
-    The coarse problem starts from the handles' rotations blended over the body, and a handle
-    turned far in place (150 degrees on the armadillo) can swing the whole body round: 8 folded
-    triangles where libigl's ARAP folds 2. Steps from the rest keep the body still (2 there), at
-    the cost of a few full steps, taken only where the coarse result folds. It has
-    ``RigidIterate``'s interface; ``steps`` counts the first iterate's.
-    """
-
-    def __init__(self, iterate, fixed_t, steps, last_step):
-        self._iterate = self._kept = iterate
-        self._fixed_t = np.array(fixed_t)
-        self._steps_from_rest = steps
-        self._last_step = last_step
-
-    @property
-    def system(self):
-        return self._iterate.system
-
-    @property
-    def steps(self):
-        return self._iterate.steps
-
-    @property
-    def free_positions(self):
-        return self._kept.free_positions
-
-    def step(self):
-        self._iterate.step()
-        self._kept = self._iterate
-        if self._iterate.steps != self._last_step:
-            return
-        folds = self._iterate.folds()
-        if folds <= self.system.rest_folds():
-            return
-        from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
-        for _ in range(self._steps_from_rest):
-            from_rest.step()
-        if from_rest.folds() < folds and np.isfinite(from_rest.free_positions).all():
-            self._kept = from_rest
-
-    def retarget(self, *args, **kwargs):
-        self._iterate.retarget(*args, **kwargs)
 
 
 class _SpokesAndRims:

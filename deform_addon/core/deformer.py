@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import nogil_solve
-from .arap import RestFallback, RigidIterate, RigidRefinement, RivalStarts
+from .arap import RigidIterate, RigidRefinement, RivalStarts
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
@@ -99,10 +99,6 @@ FINE_STEPS = 1
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
 
-#: From ``COARSE_ABOVE`` to this many free vertices, a coarse result that folds triangles the rest
-#: does not is checked against ``rigid_iterations`` full steps from the rest (``arap.RestFallback``).
-#: Counting the folds takes about 10 ms a move at 43k vertices; above, the coarse result stands.
-FALLBACK_BELOW = 100_000
 
 #: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
 #: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
@@ -596,8 +592,7 @@ class Deformer:
         rotations the coarse problem settles on from those; the others fit them. Below
         ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
         of fewer folded triangles, then of lower energy (``arap.RivalStarts``: a handle turned in
-        place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
-        rest (``arap.RestFallback``).
+        place).
         """
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
@@ -619,11 +614,9 @@ class Deformer:
         )
         for _ in range(COARSE_STEPS):
             coarse.step()
-        iterate = RigidIterate(system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed)
-        steps = self._full_steps(surface)
-        if len(self._free) < FALLBACK_BELOW and steps > 0:
-            return RestFallback(iterate, fixed_t, self.rigid_iterations, steps), coarse
-        return iterate, coarse
+        return RigidIterate(
+            system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed
+        ), coarse
 
     def _full_steps(self, surface):
         """Return how many steps of the full problem a rigid move of ``surface`` takes."""
@@ -829,9 +822,6 @@ class RigidSteps:
                     self._blended = blended_rotations(self.transforms, self._cluster_weights)
         #: How many steps from the start make the full result (``Deformer.deform``'s).
         self.full_steps = deformer._full_steps("rest") if len(deformer._free) else 0
-        #: What the full result costs in steps of one start: two starts step side by side below
-        #: ``COARSE_ABOVE`` (a drag's warm steps, after the first, go on from one).
-        self.full_cost = self.full_steps * (2 if isinstance(self._iterate, RivalStarts) else 1)
 
     @property
     def steps(self):
@@ -854,10 +844,11 @@ class RigidSteps:
                 for _ in range(DRAG_COARSE_STEPS):
                     self._coarse.step()
                 self._steps_before += self._iterate.steps
+                fixed_t = self._work[:, deformer._constrained_columns]
                 self._iterate = RigidIterate(
                     self._iterate.system,
                     self._iterate.free_positions,
-                    self._work[:, deformer._constrained_columns],
+                    fixed_t,
                     self._coarse.vertex_quaternions(),
                     deformer._own_handle_rotations(self._coarse.handles),
                 )

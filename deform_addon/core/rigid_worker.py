@@ -62,8 +62,7 @@ class RigidWorker:
         self._result = None  # the newest finished RigidResult not yet taken
         self._thread = None
         self._drag = None  # the RigidSteps a drag continues from, on the worker thread only
-        # how long a drag's warm step took, and how many such steps the full result costs
-        self._step_seconds = self._full_cost = None
+        self._step_seconds = self._full_steps = None  # how long a drag's warm step took, and of how many
         self.error = None  # what the last computation raised, if it failed
 
     def post(self, transforms, final=False, linear_first=False):
@@ -136,7 +135,7 @@ class RigidWorker:
         """The drag's answer at ``transforms``: the full result itself where it takes at most
         ``FULL_PER_MOVE_SECONDS``, else warm steps: one, and more until a newer pose is posted (at
         most as many as the full result takes)."""
-        if self._step_seconds is not None and self._step_seconds * self._full_cost <= FULL_PER_MOVE_SECONDS:
+        if self._step_seconds is not None and self._step_seconds * self._full_steps <= FULL_PER_MOVE_SECONDS:
             # Not cancelled by a newer pose: where the full result takes longer than the time between
             # two moves (a slow or busy machine), cancelling it left a single step from the start to
             # show, which folds behind a twist. Finished, the shown pose lags a move or two instead.
@@ -144,7 +143,7 @@ class RigidWorker:
             started = time.perf_counter()
             full = self._full(transforms, cancellable=False)
             # timed again: where the machine has slowed, the next move goes back to warm steps
-            self._step_seconds = (time.perf_counter() - started) / max(1, self._full_cost)
+            self._step_seconds = (time.perf_counter() - started) / max(1, self._full_steps)
             return RigidResult(transforms, full.positions, final=False)
         started = time.perf_counter()
         if self._drag is None:
@@ -152,7 +151,7 @@ class RigidWorker:
         else:
             self._drag.retarget(transforms)
         self._drag.step()
-        self._step_seconds, self._full_cost = time.perf_counter() - started, self._drag.full_cost
+        self._step_seconds, self._full_steps = time.perf_counter() - started, self._drag.full_steps
         while self._drag.steps_since_retarget < self._drag.full_steps and not self._newer_posted():
             self._drag.step()
         return RigidResult(transforms, self._drag.result(), final=False)

@@ -69,13 +69,12 @@ def test_a_surface_region_follows_the_edges_not_the_straight_line():
 
 @pytest.mark.parametrize(
     ("mesh", "degrees"),
-    [("bunny", 90), ("bunny", 150), ("cheburashka", 90), ("cheburashka", 150), ("armadillo", 150)],
+    [("bunny", 90), ("bunny", 150), ("cheburashka", 90), ("cheburashka", 150)],
 )
 def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(mesh, degrees):
     """An Empty rotated with R where it stands: the handles' blended rotations spread the turn over
     the whole body, and the steps from them alone folded up to 13 triangles on the cheburashka where
-    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``; on the
-    armadillo, 43k vertices and so on the coarse path, ``arap.RestFallback``)."""
+    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``)."""
     (case,) = turned_in_place_cases(degrees, (mesh,))
     size = default_detail_size(case.vertices, case.triangles)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
