@@ -10,10 +10,10 @@ The modules, one concept each: ``binding`` (bind and rebuild), ``cache`` (the bi
 hidden targets too), ``poses`` (handle motion and bind poses), ``space`` (Apply Scale and Set Origin
 under a bound mesh, the transform watched between writes), ``shape_keys`` (the other keys ride
 along), ``update`` (writing a stage), ``reset`` (Reset, Unbind, Apply), ``bake``, ``live_policy``
-(what a live path shows while the handles move
-and once they rest), ``follow_empties``, ``live_edit``, ``handlers``,
-``handles``, ``enums`` (the panel's choices in the core's names), ``messages``, ``mesh_data``,
-``properties``, ``operators``, ``ui``, ``addon`` (registration) and ``cli``.
+(what a live path shows while the handles move and once they rest), ``follow_empties``,
+``live_edit``, ``handlers``, ``handles``, ``enums`` (the panel's choices in the core's names),
+``messages``, ``mesh_data``, ``properties``, ``operators``, ``ui``, ``addon`` (registration) and
+``cli``.
 """
 
 

@@ -42,6 +42,7 @@ from .bilaplacian import restrict
 from .coarse import CoarseRigid
 from .normals import VertexNormals
 from .parallel import Beside, in_pieces, piece_bounds, run_together
+from .quality import corner_incidence, folded_triangles
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
@@ -113,7 +114,7 @@ class RigidRefinement:
         self._incidence = self._edges = None  # made when first needed
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
-        self._rest_normals = self._normals(np.ascontiguousarray(rest_t[:, used]))
+        self._rest_normals = self._normals(self._rest)
         # The edges around a vertex of a flat region are coplanar, so their covariance has a near-zero
         # singular value and the rotation about the normal is ill-posed. The normal, weighted like half
         # the edges around the vertex, makes the fit full rank (rest normal -> deformed normal).
@@ -158,20 +159,11 @@ class RigidRefinement:
         return self._rest[:, : len(self.free)]
 
     def folds(self, positions):
-        """Return how many triangles of ``(3, n)`` positions of the vertices used are folded: as
-        ``quality.folded_triangles`` counts them, each triangle's normal against the normals summed
-        at its corners, here through the triangles' incidence matrix (a fifth of the time)."""
+        """Return how many triangles of ``(3, n)`` positions of the vertices used are folded
+        (``quality.folded_triangles``, its incidence matrix made once)."""
         if self._incidence is None:
-            corners = self._triangles
-            columns = np.repeat(np.arange(len(corners)), 3)
-            self._incidence = sp.csr_matrix(
-                (np.ones(corners.size), (corners.ravel(), columns)), shape=(positions.shape[1], len(corners))
-            )
-        a, b, c = (positions[:, self._triangles[:, k]] for k in range(3))  # (3, m) each
-        u, v = b - a, c - a
-        normals = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
-        around = self._incidence.T @ (self._incidence @ normals.T)  # (m, 3): the normals at its corners
-        return int(((normals.T * around).sum(axis=1) < 0).sum())
+            self._incidence = corner_incidence(self._triangles, positions.shape[1])
+        return folded_triangles(positions.T, self._triangles, self._incidence)
 
     def energy(self, positions, quaternions):
         """Return the spokes-and-rims energy (the module's sum, without Smooth ARAP's term) of

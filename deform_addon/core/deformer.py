@@ -99,7 +99,6 @@ FINE_STEPS = 1
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
 
-
 #: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
 #: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
 #: bi-Laplacian factored once instead of twice), at 160k about a second, which is not worth a job
@@ -844,11 +843,10 @@ class RigidSteps:
                 for _ in range(DRAG_COARSE_STEPS):
                     self._coarse.step()
                 self._steps_before += self._iterate.steps
-                fixed_t = self._work[:, deformer._constrained_columns]
                 self._iterate = RigidIterate(
                     self._iterate.system,
                     self._iterate.free_positions,
-                    fixed_t,
+                    self._work[:, deformer._constrained_columns],
                     self._coarse.vertex_quaternions(),
                     deformer._own_handle_rotations(self._coarse.handles),
                 )

@@ -7,6 +7,7 @@ These are the numbers the quality benchmark and the tests judge a deformation by
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 
 @dataclass(frozen=True)
@@ -42,21 +43,24 @@ def edge_ratios(rest, deformed, edges):
     return deformed_length[keep] / rest_length[keep]
 
 
-def folded_triangles(positions, triangles):
+def folded_triangles(positions, triangles, incidence=None):
     """Return how many triangles point against their neighbourhood: ``(n, 3)``, ``(m, 3)`` -> int.
 
     A triangle is folded when its normal has a negative dot product with the sum of the (area-weighted)
-    normals of every triangle at its three corners, itself included.
+    normals of every triangle at its three corners, itself included. incidence: the triangles'
+    ``corner_incidence``, for a caller that counts the folds of one mesh again and again.
     """
+    incidence = corner_incidence(triangles, len(positions)) if incidence is None else incidence
     a, b, c = (positions[triangles[:, k]] for k in range(3))
     face_normals = np.cross(b - a, c - a)
-    corners = triangles.ravel()
-    at_vertex = np.stack(
-        [np.bincount(corners, np.repeat(face_normals[:, axis], 3), minlength=len(positions)) for axis in range(3)],
-        axis=1,
-    )
-    around = at_vertex[triangles].sum(axis=1)
+    around = incidence.T @ (incidence @ face_normals)  # (m, 3): the normals summed at its corners
     return int(((face_normals * around).sum(axis=1) < 0).sum())
+
+
+def corner_incidence(triangles, n):
+    """Return the ``(n, m)`` sparse matrix with a 1 where vertex i is a corner of triangle t."""
+    columns = np.repeat(np.arange(len(triangles)), 3)
+    return sp.csr_matrix((np.ones(triangles.size), (triangles.ravel(), columns)), shape=(n, len(triangles)))
 
 
 def measure(rest, deformed, triangles, handle_vertices=None, handle_targets=None):
