@@ -13,7 +13,9 @@ of t) c_t,ab (s_a - s_b)``, Rbar_t the mean of the rotations of t's corners).
 
 Below ``COARSE_ABOVE`` free vertices (``deformer``), the steps run from two starts side by side, the
 handles' blended rotations and the rest, and the result is the one that folds fewer triangles
-(``RivalStarts``): a handle turned in place needs the second.
+(``RivalStarts``): a handle turned in place needs the second. Above it, up to ``FALLBACK_BELOW``,
+a result of the coarse problem's rotations that folds is checked against steps from the rest
+(``RestFallback``).
 
 The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of Horn's symmetric
 4x4 matrix of the covariance, found by a few power iterations that start from the last step's
@@ -111,7 +113,7 @@ class RigidRefinement:
         self._energy = _SpokesAndRims(local[kept], weights, rest_t[:, used], n, smooth_right)
         self._triangles, self._weights = local[kept], weights  # for ``energy``
         self._rest = np.ascontiguousarray(rest_t[:, used])  # (3, n): the shape kept rigid
-        self._incidence = self._edges = None  # made when first needed
+        self._rest_folds = self._incidence = self._fold_scratch = self._edges = None  # made when first needed
         self._right_terms = self._energy.right_terms_of(full_smoothness)
         self._normals = _ThreadedNormals(local[kept], n)
         self._rest_normals = self._normals(self._rest)
@@ -160,10 +162,22 @@ class RigidRefinement:
 
     def folds(self, positions):
         """Return how many triangles of ``(3, n)`` positions of the vertices used are folded
-        (``quality.folded_triangles``, its incidence matrix made once)."""
+        (``quality.folded_triangles``: compiled where numba is, else with its incidence matrix made once)."""
+        compiled = kernels.rigid_fit()
+        if compiled is not None:
+            if self._fold_scratch is None:
+                corners = [np.ascontiguousarray(self._triangles[:, k]) for k in range(3)]
+                self._fold_scratch = (*corners, np.empty((len(self._triangles), 3)), np.empty((positions.shape[1], 3)))
+            return int(compiled.folds(np.ascontiguousarray(positions, dtype=np.float64), *self._fold_scratch))
         if self._incidence is None:
             self._incidence = corner_incidence(self._triangles, positions.shape[1])
         return folded_triangles(positions.T, self._triangles, self._incidence)
+
+    def rest_folds(self):
+        """Return how many triangles of the rest shape count as folded (``folds``)."""
+        if self._rest_folds is None:
+            self._rest_folds = self.folds(self._rest)
+        return self._rest_folds
 
     def energy(self, positions, quaternions):
         """Return the spokes-and-rims energy (the module's sum, without Smooth ARAP's term) of
@@ -365,6 +379,56 @@ class RivalStarts:
             energies = [iterate.energy() for iterate in fewest]
             fewest = [fewest[int(np.argmin(energies))]]
         self._iterates = fewest
+
+
+class RestFallback:
+    """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
+    rotations, whose last step also checks its result: where it folds triangles the rest does not,
+    ``steps`` steps from the rest follow, and the result of fewer folds is kept.
+
+    The coarse problem starts from the handles' rotations blended over the body, and a handle
+    turned far in place (150 degrees on the armadillo) can swing the whole body round: 8 folded
+    triangles where libigl's ARAP folds 2. Steps from the rest keep the body still (2 there), at
+    the cost of a few full steps, taken only where the coarse result folds. A drag's warm restart
+    from the coarse state is checked the same way (``deformer.RigidSteps``), so that what it shows
+    is what the full result keeps. It has ``RigidIterate``'s interface; ``steps`` counts the first
+    iterate's.
+    """
+
+    def __init__(self, iterate, fixed_t, steps, last_step):
+        self._iterate = self._kept = iterate
+        self._fixed_t = np.array(fixed_t)
+        self._steps_from_rest = steps
+        self._last_step = last_step
+
+    @property
+    def system(self):
+        return self._iterate.system
+
+    @property
+    def steps(self):
+        return self._iterate.steps
+
+    @property
+    def free_positions(self):
+        return self._kept.free_positions
+
+    def step(self):
+        self._iterate.step()
+        self._kept = self._iterate
+        if self._iterate.steps != self._last_step:
+            return
+        folds = self._iterate.folds()
+        if folds <= self.system.rest_folds():
+            return
+        from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
+        for _ in range(self._steps_from_rest):
+            from_rest.step()
+        if from_rest.folds() < folds and np.isfinite(from_rest.free_positions).all():
+            self._kept = from_rest
+
+    def retarget(self, *args, **kwargs):
+        self._iterate.retarget(*args, **kwargs)
 
 
 class _SpokesAndRims:

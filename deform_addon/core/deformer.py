@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import nogil_solve
-from .arap import RigidIterate, RigidRefinement, RivalStarts
+from .arap import RestFallback, RigidIterate, RigidRefinement, RivalStarts
 from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
@@ -98,6 +98,12 @@ FINE_STEPS = 1
 
 #: Coarse steps a drag's move takes from the last move's coarse state (``RigidSteps``).
 DRAG_COARSE_STEPS = 6
+
+#: From ``COARSE_ABOVE`` to this many free vertices, a coarse result that folds triangles the rest
+#: does not is checked against ``rigid_iterations`` full steps from the rest (``arap.RestFallback``),
+#: in the full result and in a drag's warm restarts alike. Above, counting the folds at every move
+#: would cost more than the check is worth (about 0.1 s at 160k), and the coarse result stands.
+FALLBACK_BELOW = 100_000
 
 #: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
 #: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
@@ -591,7 +597,8 @@ class Deformer:
         rotations the coarse problem settles on from those; the others fit them. Below
         ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
         of fewer folded triangles, then of lower energy (``arap.RivalStarts``: a handle turned in
-        place).
+        place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
+        rest (``_from_coarse``).
         """
         system = self._rigid_system(surface)
         fixed_t = work[:, self._constrained_columns]
@@ -613,9 +620,18 @@ class Deformer:
         )
         for _ in range(COARSE_STEPS):
             coarse.step()
-        return RigidIterate(
-            system, work[:, : len(self._free)], fixed_t, coarse.vertex_quaternions(), start_fixed
-        ), coarse
+        return self._from_coarse(system, work[:, : len(self._free)], fixed_t, coarse, start_fixed), coarse
+
+    def _from_coarse(self, system, free_t, fixed_t, coarse, start_fixed):
+        """Return the full problem's iterate that starts from the ``coarse.CoarseIterate``'s rotations
+        (``(4, n_c)`` start_fixed: the handle vertices' own), from ``(3, n_f)`` free and ``(3, n_c)``
+        fixed positions; up to ``FALLBACK_BELOW`` free vertices its last step is checked against steps
+        from the rest (``arap.RestFallback``)."""
+        iterate = RigidIterate(system, free_t, fixed_t, coarse.vertex_quaternions(), start_fixed)
+        steps = min(FINE_STEPS, self.rigid_iterations)  # ``_full_steps`` of a coarse system
+        if len(self._free) < FALLBACK_BELOW and steps > 0:
+            return RestFallback(iterate, fixed_t, self.rigid_iterations, steps)
+        return iterate
 
     def _full_steps(self, surface):
         """Return how many steps of the full problem a rigid move of ``surface`` takes."""
@@ -843,11 +859,11 @@ class RigidSteps:
                 for _ in range(DRAG_COARSE_STEPS):
                     self._coarse.step()
                 self._steps_before += self._iterate.steps
-                self._iterate = RigidIterate(
+                self._iterate = deformer._from_coarse(
                     self._iterate.system,
                     self._iterate.free_positions,
                     self._work[:, deformer._constrained_columns],
-                    self._coarse.vertex_quaternions(),
+                    self._coarse,
                     deformer._own_handle_rotations(self._coarse.handles),
                 )
                 self._restart = False

@@ -42,6 +42,7 @@ class RigidKernels(NamedTuple):
     blend: Callable
     rotations: Callable
     times_three: Callable
+    folds: Callable
 
 
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
@@ -129,6 +130,7 @@ def _build():
             "blend": jit(_blend_quaternions_range),
             "rotations": jit(_rotation_matrices_range),
             "times_three": jit(_csr_times_three),
+            "folds": jit(_folded_count),
         }
         _try_decode(compiled["decode"])
         _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
@@ -185,6 +187,9 @@ def _try_rigid_fit(rigid):
     results = (unit_normals, rotations, right_side, covariance_terms, right_terms, product, blended, turned, times)
     if not all(np.isfinite(result).all() for result in results):
         raise ArithmeticError("the rigid fit gave a non-finite rotation")
+    corners_64 = [np.array([k], dtype=np.int64) for k in range(3)]  # a mesh's triangles, as the rigid steps hold them
+    if rigid.folds(positions, *corners_64, np.zeros((1, 3)), np.zeros((3, 3))) != 0:
+        raise ArithmeticError("the fold count found a fold in a single triangle")
 
 
 def _fit_rotations_range(positions_t, ring_start, ring_vertex, covariance_terms, normal_term, normals, start, steps,
@@ -371,6 +376,31 @@ def _csr_times_three(start, column, value, dense, out):
             b += v * dense[j, 1]
             c += v * dense[j, 2]
         out[i, 0], out[i, 1], out[i, 2] = a, b, c
+
+
+def _folded_count(positions_t, corner_a, corner_b, corner_c, face_normals, around):
+    """Return how many of m triangles point against their neighbourhood (``quality.folded_triangles``'s
+    criterion): the normal of each against the sum of the normals of every triangle at its corners.
+
+    positions_t: ``(3, n)`` float64; corner_a, corner_b, corner_c: ``(m,)`` the corners' columns;
+    face_normals ``(m, 3)`` and around ``(n, 3)``: scratch.
+    """
+    _face_normals(positions_t, corner_a, corner_b, corner_c, face_normals)
+    around[:] = 0.0
+    for f in range(corner_a.shape[0]):
+        for v in (corner_a[f], corner_b[f], corner_c[f]):
+            around[v, 0] += face_normals[f, 0]
+            around[v, 1] += face_normals[f, 1]
+            around[v, 2] += face_normals[f, 2]
+    folded = 0
+    for f in range(corner_a.shape[0]):
+        a, b, c = corner_a[f], corner_b[f], corner_c[f]
+        sx = around[a, 0] + around[b, 0] + around[c, 0]
+        sy = around[a, 1] + around[b, 1] + around[c, 1]
+        sz = around[a, 2] + around[b, 2] + around[c, 2]
+        if face_normals[f, 0] * sx + face_normals[f, 1] * sy + face_normals[f, 2] * sz < 0:
+            folded += 1
+    return folded
 
 
 def _rotation_matrices_range(q, first, stop, out):

@@ -8,6 +8,7 @@ from test_core_deformer import survey
 
 from deform_addon.core import Deformer, frames, kernels
 from deform_addon.core.normals import VertexNormals
+from deform_addon.core.quality import folded_triangles
 from deform_addon.core.smooth_rest import default_detail_size
 
 # Without numba these compare nothing; test_numba_is_installed fails then, where make installed it.
@@ -54,6 +55,20 @@ def test_the_compiled_normals_of_the_rigid_steps_equal_numpys():
     kernels.rigid_fit().normals(positions_t, *operator.compiled_inputs(), columns[0], out)
     np.testing.assert_array_equal(out[:, columns], operator(positions_t))
     assert np.isnan(out[:, : columns[0]]).all()  # only the block's columns are written
+
+
+def test_the_compiled_fold_count_is_qualitys():
+    """``_folded_count`` counts what ``quality.folded_triangles`` counts, on a mesh with folds made in it
+    (a patch of the cactus pushed through the surface)."""
+    vertices, triangles, _ids, _transforms = survey("cactus")
+    positions = np.array(vertices, dtype=np.float64)
+    rng = np.random.default_rng(3)
+    positions[rng.choice(len(positions), len(positions) // 20, replace=False)] *= -0.5  # spikes that fold
+    expected = folded_triangles(positions, triangles)
+    assert expected > 0
+    corners = [np.ascontiguousarray(triangles[:, k]) for k in range(3)]
+    scratch = (np.empty((len(triangles), 3)), np.empty((len(positions), 3)))
+    assert kernels.rigid_fit().folds(np.ascontiguousarray(positions.T), *corners, *scratch) == expected
 
 
 def _decode_with_numpy(positions_t, triangles, vertices, ends, coefficients, lost_below):

@@ -69,12 +69,13 @@ def test_a_surface_region_follows_the_edges_not_the_straight_line():
 
 @pytest.mark.parametrize(
     ("mesh", "degrees"),
-    [("bunny", 90), ("bunny", 150), ("cheburashka", 90), ("cheburashka", 150)],
+    [("bunny", 90), ("bunny", 150), ("cheburashka", 90), ("cheburashka", 150), ("armadillo", 150)],
 )
 def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(mesh, degrees):
     """An Empty rotated with R where it stands: the handles' blended rotations spread the turn over
     the whole body, and the steps from them alone folded up to 13 triangles on the cheburashka where
-    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``)."""
+    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``; on the
+    armadillo, 43k vertices and so on the coarse path, ``arap.RestFallback``)."""
     (case,) = turned_in_place_cases(degrees, (mesh,))
     size = default_detail_size(case.vertices, case.triangles)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
@@ -83,3 +84,25 @@ def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(mesh, degrees)
     assert ours.folded <= reference.folded
     assert ours.largest <= 1.1 * reference.largest
     assert ours.handle_miss <= 1e-12
+
+
+def test_a_drag_of_a_turn_in_place_on_the_coarse_path_shows_what_the_full_result_keeps():
+    """The armadillo's end turned 150 degrees in place in 4 moves, one warm step each (a drag's
+    restart from the last move's coarse state): its last move is checked against steps from the rest
+    as the full result is (``arap.RestFallback``), so it folds no more than the full result and
+    stretches no more than 1.2 times as far, instead of showing the swung body the check replaces."""
+    (case,) = turned_in_place_cases(150, ("armadillo",))
+    size = default_detail_size(case.vertices, case.triangles)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
+    steps = None
+    for k in range(1, 5):
+        transforms = case.transforms(k / 4)
+        if steps is None:
+            steps = deformer.rigid_steps(transforms)
+        else:
+            steps.retarget(transforms)
+        steps.step()
+    shown = quality(case, steps.result())
+    full = quality(case, deformer.deform(case.pose))
+    assert shown.folded <= full.folded
+    assert shown.largest <= 1.2 * full.largest
