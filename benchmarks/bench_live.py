@@ -5,7 +5,8 @@ Run: ``.venv/bin/python -m benchmarks.bench_live [--out out/bench] [--ticks 30] 
 
 For each scene (real meshes of ``real_cases``, tubes bent and twisted, bumpy grids of 160k and 1M vertices),
 in one bpy process with the defaults (Auto detail size, Rigid): bind through the operator, start a
-``LiveSession``, then drag the Empties along the scene's pose in ``--ticks`` ticks, one every 1/30 s
+``LiveSession``, then drag the Empties along the scene's pose (``Case.transforms``: a turn in place
+through its angles) in ``--ticks`` ticks, one every 1/30 s
 (the worker computes between ticks, as it does between a modal's timer events), and let them rest
 until the full Rigid result is shown. A short drag of the first scene comes first, unmeasured: the
 session's first drag loads the compiled loops. Measured:
@@ -51,7 +52,7 @@ WINDOWS_SOLVERS = {"superlu": "SuperLU (since 0.3.6)", "cholespy": "cholespy (0.
 
 
 def scenes():
-    """Return the drag's scenes: real meshes, two large motions of tubes and a 160k bumpy grid."""
+    """Return the drag's scenes: real meshes, two large motions of tubes and bumpy grids of 160k and 1M."""
     real = {case.mesh: case for case in real_cases()}
     tubes = {case.mesh: case for case in quality_cases()}
     grids = []
@@ -60,7 +61,12 @@ def scenes():
         grids.append(
             Case(f"bumpy grid {size // 1000}k", vertices, triangles, strip_handles(vertices, 2), lift_transforms(2))
         )
-    names = ["knight (libigl tutorial 405)", "armadillo, hand pulled up", "armadillo, hand turned 90"]
+    names = [
+        "knight (libigl tutorial 405)",
+        "armadillo, hand pulled up",
+        "armadillo, hand turned 90",
+        "armadillo, one end turned 150 in place",
+    ]
     return [real[name] for name in names] + [tubes["bumpy tube bent 150"], tubes["bumpy tube twisted 180"], *grids]
 
 

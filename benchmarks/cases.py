@@ -5,6 +5,7 @@ Every case is a ``Case``: a rest mesh, handle ids and the handles' pose, all bpy
 benchmark, the Blender benchmarks and the tests measure the same thing.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,13 +19,14 @@ from .meshes import bumpy_grid, lift_transforms, strip_handles
 class Case:
     """A mesh with handles: vertices ``(n, 3)``, triangles ``(m, 3)``, handle ids ``(n,)`` (-1 free,
     0 fixed) and the full pose ``(H, 4, 4)`` in the mesh's space; moves interpolate from identity
-    towards it."""
+    towards it, or follow ``path`` where one is given (a fraction -> ``(H, 4, 4)``, the pose at 1)."""
 
     mesh: str
     vertices: np.ndarray
     triangles: np.ndarray
     handle_ids: np.ndarray
     pose: np.ndarray
+    path: Callable[[float], np.ndarray] | None = None
 
     @property
     def n_vertices(self):
@@ -36,6 +38,8 @@ class Case:
 
     def transforms(self, fraction):
         """Return the ``(H, 4, 4)`` handle motions a fraction of the way from identity to the pose."""
+        if self.path is not None:
+            return self.path(fraction)
         identity = np.eye(4)
         return identity + fraction * (self.pose - identity)
 

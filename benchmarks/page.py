@@ -75,9 +75,9 @@ SECTIONS = (
         "the course's hand, libigl's bunny and cheburashka), grabbed and pulled or turned, the last three "
         "with one end turned 150 degrees in place as an Empty rotated with R, with the same measures, "
         "beside libigl's ARAP (its default spokes-and-rims energy, 10 iterations from rest, the same hard "
-        "constraints) and Laplacian Deform. The armadillo turned in place is the one scene where the "
-        "defaults fold more than ARAP: from 20k free vertices on, the rigid steps settle on clusters "
-        "first (see the user guide's limits).",
+        "constraints) and Laplacian Deform. The armadillo turned in place is on the coarse path (from 20k "
+        "free vertices on the rigid steps settle on clusters first), where a result that folds is "
+        "checked against steps from the rest (since 0.3.9; see the user guide's limits).",
         sheets="real_*.png",
         sheets_show="rest, Auto detail size with Linear, the defaults (Auto, Rigid), libigl's ARAP, "
         "Laplacian Deform (3 iterations)",
@@ -88,7 +88,8 @@ SECTIONS = (
         "Live Edit with Rigid rotations",
         "benchmarks.bench_live",
         "A scripted drag through Live Edit's ``LiveSession`` with the defaults: the Empties moved along each "
-        "scene's pose in 30 ticks, one every 33 ms, then left to rest. What the main thread spends per tick "
+        "scene's pose in 30 ticks, one every 33 ms (a turn in place through its angles, as R turns it), "
+        "then left to rest. What the main thread spends per tick "
         "(its own work and how late its next wake-up came while the worker solved), what the mesh shows "
         "against the full Rigid result at the same pose, and how long the full result takes once the "
         "handles rest, beside one Update: what the main thread spent on it before.",

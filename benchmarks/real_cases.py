@@ -17,6 +17,7 @@ flaws a user meets first. The scenes (``data/real``, credited in ``data/README.m
 that the tests use (against tuning to the table).
 """
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -76,12 +77,14 @@ def nearest_vertex(vertices, point):
     return int(np.argmin(np.linalg.norm(vertices - np.asarray(point), axis=1)))
 
 
-def grab_case(name, vertices, triangles, fixed, grabbed, pose_of_grabbed):
-    """A Case with handle 0 the ``fixed`` mask held, handle 1 the ``grabbed`` mask moved by a 4x4."""
+def grab_case(name, vertices, triangles, fixed, grabbed, pose_of_grabbed, path_of_grabbed=None):
+    """A Case with handle 0 the ``fixed`` mask held, handle 1 the ``grabbed`` mask moved by a 4x4
+    (along ``path_of_grabbed``, a fraction -> 4x4, where given)."""
     ids = np.full(len(vertices), -1, dtype=np.int64)
     ids[fixed] = 0
     ids[grabbed & ~fixed] = 1
-    return Case(name, vertices, triangles, ids, np.stack([np.eye(4), pose_of_grabbed]))
+    path = None if path_of_grabbed is None else (lambda fraction: np.stack([np.eye(4), path_of_grabbed(fraction)]))
+    return Case(name, vertices, triangles, ids, np.stack([np.eye(4), pose_of_grabbed]), path)
 
 
 def knight_case():
@@ -207,7 +210,9 @@ def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
     """A handle turned in place, as an Empty rotated with R: one end of each mesh (of
     ``TURNED_IN_PLACE``; the extremes of the longest principal axis, regions a tenth of the box
     diagonal along the surface) held, the other turned by ``degrees`` about its centroid, across the
-    line between the two. The start of the rigid steps matters most here.
+    line between the two. The start of the rigid steps matters most here. A drag turns it as R does,
+    through the angles (``Case.path``), not through the blend of the two matrices, which would
+    shrink the handle on the way (to a quarter of its width halfway through 150 degrees).
     """
     cases = []
     for label in meshes:
@@ -223,6 +228,14 @@ def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
         line = centre - vertices[held].mean(axis=0)
         line /= np.linalg.norm(line)
         side = across - (across @ line) * line
-        pose = rotation_about(centre, np.cross(line, side), degrees)
-        cases.append(grab_case(f"{label}, one end turned {degrees} in place", vertices, triangles, held, turned, pose))
+        axis = np.cross(line, side)
+        pose = rotation_about(centre, axis, degrees)
+        path = partial(_turned_by, centre, axis, degrees)
+        name = f"{label}, one end turned {degrees} in place"
+        cases.append(grab_case(name, vertices, triangles, held, turned, pose, path))
     return cases
+
+
+def _turned_by(centre, axis, degrees, fraction):
+    """Return the 4x4 turn by ``fraction`` of ``degrees`` about ``axis`` through ``centre``."""
+    return rotation_about(centre, axis, fraction * degrees)

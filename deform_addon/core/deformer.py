@@ -101,8 +101,9 @@ DRAG_COARSE_STEPS = 6
 
 #: From ``COARSE_ABOVE`` to this many free vertices, a coarse result that folds triangles the rest
 #: does not is checked against ``rigid_iterations`` full steps from the rest (``arap.RestFallback``),
-#: in the full result and in a drag's warm restarts alike. Above, counting the folds at every move
-#: would cost more than the check is worth (about 0.1 s at 160k), and the coarse result stands.
+#: in the full result and in a drag's warm restarts alike. Above, the eight steps would take far
+#: beyond an Update's time where the check fires (0.5 s at 160k, 4.3 s at a million vertices),
+#: and the coarse result stands.
 FALLBACK_BELOW = 100_000
 
 #: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
