@@ -38,7 +38,7 @@ from scripts import blender_session
 from . import measure, report
 from .cases import Case, quality_cases
 from .meshes import bumpy_grid, lift_transforms, strip_handles
-from .real_cases import real_cases
+from .real_cases import real_cases, turned_in_place_cases
 
 TICK_SECONDS = 1 / 30
 
@@ -52,7 +52,8 @@ WINDOWS_SOLVERS = {"superlu": "SuperLU (since 0.3.6)", "cholespy": "cholespy (0.
 
 
 def scenes():
-    """Return the drag's scenes: real meshes, two large motions of tubes and bumpy grids of 160k and 1M."""
+    """Return the drag's scenes: real meshes (one subdivided to 14k vertices, whose full result takes
+    two starts and a few tenths of a second), two large motions of tubes and bumpy grids of 160k and 1M."""
     real = {case.mesh: case for case in real_cases()}
     tubes = {case.mesh: case for case in quality_cases()}
     grids = []
@@ -67,7 +68,14 @@ def scenes():
         "armadillo, hand turned 90",
         "armadillo, one end turned 150 in place",
     ]
-    return [real[name] for name in names] + [tubes["bumpy tube bent 150"], tubes["bumpy tube twisted 180"], *grids]
+    (between,) = turned_in_place_cases(150, ("bunny",), subdivisions=1)  # full result ~0.15 s: two starts
+    return [
+        *(real[name] for name in names),
+        between,
+        tubes["bumpy tube bent 150"],
+        tubes["bumpy tube twisted 180"],
+        *grids,
+    ]
 
 
 def drag(case, ticks):

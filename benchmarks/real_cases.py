@@ -20,6 +20,7 @@ that the tests use (against tuning to the table).
 from functools import partial
 from pathlib import Path
 
+import igl
 import numpy as np
 
 from .cases import Case, course_mesh, rotation_about
@@ -206,11 +207,13 @@ def other_real_cases():
 TURNED_IN_PLACE = {"bunny": "bunny.off", "cheburashka": "cheburashka.off", "armadillo": "armadillo.obj"}
 
 
-def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
+def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka"), subdivisions=0):
     """A handle turned in place, as an Empty rotated with R: one end of each mesh (of
     ``TURNED_IN_PLACE``; the extremes of the longest principal axis, regions a tenth of the box
     diagonal along the surface) held, the other turned by ``degrees`` about its centroid, across the
-    line between the two. The start of the rigid steps matters most here. A drag turns it as R does,
+    line between the two. The start of the rigid steps matters most here. subdivisions: how often
+    each triangle is split in four first (``igl.upsample``: a mesh of the size between the small and
+    the large paths). A drag turns it as R does,
     through the angles (``Case.path``), not through the blend of the two matrices, which would
     shrink the handle on the way (to a quarter of its width halfway through 150 degrees).
     """
@@ -218,6 +221,8 @@ def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
     for label in meshes:
         file_name = TURNED_IN_PLACE[label]
         vertices, triangles = real_mesh(file_name)
+        for _ in range(subdivisions):
+            vertices, triangles = (np.ascontiguousarray(array) for array in igl.upsample(vertices, triangles))
         centred = vertices - vertices.mean(axis=0)
         _, axes = np.linalg.eigh(centred.T @ centred)  # columns, the largest last
         along, across = centred @ axes[:, 2], axes[:, 1]
@@ -231,7 +236,8 @@ def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka")):
         axis = np.cross(line, side)
         pose = rotation_about(centre, axis, degrees)
         path = partial(_turned_by, centre, axis, degrees)
-        name = f"{label}, one end turned {degrees} in place"
+        size = f" ({round(len(vertices) / 1000)}k, subdivided)" if subdivisions else ""
+        name = f"{label}{size}, one end turned {degrees} in place"
         cases.append(grab_case(name, vertices, triangles, held, turned, pose, path))
     return cases
 

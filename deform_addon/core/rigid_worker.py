@@ -6,9 +6,9 @@ every tick and takes whatever the worker has finished, without waiting for it:
 
 - a *moving* pose is answered by as-rigid-as-possible steps from the last pose's state
   (``Deformer.rigid_steps``, retargeted): one, and more until a newer pose comes, so the artist sees
-  a Rigid result while dragging; on a small mesh, where the full result takes a tenth of a second
-  or less, by the full result itself, finished even when newer poses come meanwhile (the shown pose
-  then lags a move or two instead of folding behind a twist);
+  a Rigid result while dragging; where the full result takes ``FULL_PER_MOVE_SECONDS`` or less
+  (every mesh but the largest), by the full result itself, finished even when newer poses come
+  meanwhile (the shown pose then lags a move or a few instead of folding behind a twist);
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
   cancels it between two steps;
@@ -37,7 +37,11 @@ from .parallel import on_one_core
 
 #: A moving pose is answered by the full result itself (a twist dragged fast then never folds more
 #: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
-FULL_PER_MOVE_SECONDS = 0.1
+#: Warm steps go on from one start, and behind a far turn they fold where the full result's two
+#: starts do not: through the worker, a 14k bunny bent 150 degrees showed 30 triangles folded
+#: beyond the full result (at 0.1 s, which sent it to warm steps); at 0.4 s none, its pose a few
+#: ticks behind the hand. Only a mesh of several hundred thousand vertices takes warm steps.
+FULL_PER_MOVE_SECONDS = 0.4
 
 
 @dataclass(frozen=True)
