@@ -53,7 +53,7 @@ WINDOWS_SOLVERS = {"superlu": "SuperLU (since 0.3.6)", "cholespy": "cholespy (0.
 
 def scenes():
     """Return the drag's scenes: real meshes (one subdivided to 14k vertices, whose full result takes
-    two starts and a few tenths of a second), two large motions of tubes and bumpy grids of 160k and 1M."""
+    two starts and about 0.15 s), two large motions of tubes and bumpy grids of 160k and 1M."""
     real = {case.mesh: case for case in real_cases()}
     tubes = {case.mesh: case for case in quality_cases()}
     grids = []

@@ -212,8 +212,9 @@ def turned_in_place_cases(degrees=150, meshes=("bunny", "cheburashka"), subdivis
     ``TURNED_IN_PLACE``; the extremes of the longest principal axis, regions a tenth of the box
     diagonal along the surface) held, the other turned by ``degrees`` about its centroid, across the
     line between the two. The start of the rigid steps matters most here. subdivisions: how often
-    each triangle is split in four first (``igl.upsample``: a mesh of the size between the small and
-    the large paths). A drag turns it as R does,
+    each triangle is split in four first (``igl.upsample``: the bunny once has 14k vertices, a mesh
+    whose full result takes a tenth of a second or more, below the coarse path's 20k). A drag turns
+    it as R does,
     through the angles (``Case.path``), not through the blend of the two matrices, which would
     shrink the handle on the way (to a quarter of its width halfway through 150 degrees).
     """

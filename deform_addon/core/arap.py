@@ -370,65 +370,77 @@ class RivalStarts:
     def _decide(self):
         if self.decided:
             return
-        # a start gone non-finite never wins; then fewer folds first (what an artist sees), then the lower energy
-        finite = [it for it in self._iterates if np.isfinite(it.free_positions).all()] or self._iterates[:1]
-        self._iterates = finite
-        folds = [iterate.folds() for iterate in self._iterates]
+        # fewer folds first (what an artist sees; a start gone non-finite never wins), then the lower energy
+        folds = [folds_unless_lost(iterate) for iterate in self._iterates]
         fewest = [iterate for iterate, count in zip(self._iterates, folds, strict=True) if count == min(folds)]
-        if len(fewest) > 1:
+        if len(fewest) > 1 and np.isfinite(min(folds)):
             energies = [iterate.energy() for iterate in fewest]
             fewest = [fewest[int(np.argmin(energies))]]
-        self._iterates = fewest
+        self._iterates = fewest[:1]
 
 
 class RestFallback:
     """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
-    rotations, whose last step also checks its result: where it folds triangles the rest does not,
-    ``steps`` steps from the rest follow, and the result of fewer folds is kept.
+    rotations, whose ``last_step``-th step also checks its result: where it folds triangles the rest
+    does not, ``steps_from_rest`` steps from the rest follow, and the result of fewer folds is kept
+    (a non-finite one never is); later steps and retargets go on from the one kept.
 
     The coarse problem starts from the handles' rotations blended over the body, and a handle
     turned far in place (150 degrees on the armadillo) can swing the whole body round: 8 folded
     triangles where libigl's ARAP folds 2. Steps from the rest keep the body still (2 there), at
     the cost of a few full steps, taken only where the coarse result folds. A drag's warm restart
-    from the coarse state is checked the same way (``deformer.RigidSteps``), so that what it shows
-    is what the full result keeps. It has ``RigidIterate``'s interface; ``steps`` counts the first
-    iterate's.
+    from the coarse state is checked the same way (``deformer.RigidSteps``), so that it shows what
+    the full result would keep at its pose. It has ``RigidIterate``'s interface; ``steps`` counts
+    the steps taken through it.
     """
 
-    def __init__(self, iterate, fixed_t, steps, last_step):
+    def __init__(self, iterate, fixed_t, steps_from_rest, last_step):
         self._iterate = self._kept = iterate
         self._fixed_t = np.array(fixed_t)
-        self._steps_from_rest = steps
+        self._steps_from_rest = steps_from_rest
         self._last_step = last_step
+        self.steps = 0
 
     @property
     def system(self):
         return self._iterate.system
 
     @property
-    def steps(self):
-        return self._iterate.steps
-
-    @property
     def free_positions(self):
         return self._kept.free_positions
 
     def step(self):
-        self._iterate.step()
-        self._kept = self._iterate
-        if self._iterate.steps != self._last_step:
+        self._kept.step()
+        self.steps += 1
+        if self.steps != self._last_step or self._kept is not self._iterate:
             return
-        folds = self._iterate.folds()
+        folds = folds_unless_lost(self._iterate)
         if folds <= self.system.rest_folds():
             return
         from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
         for _ in range(self._steps_from_rest):
             from_rest.step()
-        if from_rest.folds() < folds and np.isfinite(from_rest.free_positions).all():
+        if folds_unless_lost(from_rest) < folds:
             self._kept = from_rest
 
-    def retarget(self, *args, **kwargs):
-        self._iterate.retarget(*args, **kwargs)
+    def folds(self):
+        return self._kept.folds()
+
+    def energy(self):
+        return self._kept.energy()
+
+    def retarget(self, fixed_t, *args, **kwargs):
+        self._kept.retarget(fixed_t, *args, **kwargs)
+        self._iterate = self._kept  # no second check: the drag goes on from the one kept
+        self._fixed_t = np.array(fixed_t)
+
+
+def folds_unless_lost(iterate):
+    """Return the folded triangles of a ``RigidIterate``'s positions, or infinity where any is not
+    finite (a start gone non-finite never wins a comparison of folds)."""
+    if not np.isfinite(iterate.free_positions).all():
+        return np.inf
+    return iterate.folds()
 
 
 class _SpokesAndRims:

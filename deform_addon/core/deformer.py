@@ -621,15 +621,16 @@ class Deformer:
         )
         for _ in range(COARSE_STEPS):
             coarse.step()
-        return self._from_coarse(system, work[:, : len(self._free)], fixed_t, coarse, start_fixed), coarse
+        return self._from_coarse(surface, work[:, : len(self._free)], fixed_t, coarse, start_fixed), coarse
 
-    def _from_coarse(self, system, free_t, fixed_t, coarse, start_fixed):
-        """Return the full problem's iterate that starts from the ``coarse.CoarseIterate``'s rotations
-        (``(4, n_c)`` start_fixed: the handle vertices' own), from ``(3, n_f)`` free and ``(3, n_c)``
-        fixed positions; up to ``FALLBACK_BELOW`` free vertices its last step is checked against steps
-        from the rest (``arap.RestFallback``)."""
+    def _from_coarse(self, surface, free_t, fixed_t, coarse, start_fixed):
+        """Return the full problem's iterate of ``surface`` (see ``_refine_rigidly``) that starts from
+        the ``coarse.CoarseIterate``'s rotations (``(4, n_c)`` start_fixed: the handle vertices' own),
+        from ``(3, n_f)`` free and ``(3, n_c)`` fixed positions; up to ``FALLBACK_BELOW`` free vertices
+        its last step is checked against steps from the rest (``arap.RestFallback``)."""
+        system = self._rigid_system(surface)
         iterate = RigidIterate(system, free_t, fixed_t, coarse.vertex_quaternions(), start_fixed)
-        steps = min(FINE_STEPS, self.rigid_iterations)  # ``_full_steps`` of a coarse system
+        steps = self._full_steps(surface)
         if len(self._free) < FALLBACK_BELOW and steps > 0:
             return RestFallback(iterate, fixed_t, self.rigid_iterations, steps)
         return iterate
@@ -861,7 +862,7 @@ class RigidSteps:
                     self._coarse.step()
                 self._steps_before += self._iterate.steps
                 self._iterate = deformer._from_coarse(
-                    self._iterate.system,
+                    "rest",
                     self._iterate.free_positions,
                     self._work[:, deformer._constrained_columns],
                     self._coarse,

@@ -7,8 +7,9 @@ every tick and takes whatever the worker has finished, without waiting for it:
 - a *moving* pose is answered by as-rigid-as-possible steps from the last pose's state
   (``Deformer.rigid_steps``, retargeted): one, and more until a newer pose comes, so the artist sees
   a Rigid result while dragging; where the full result takes ``FULL_PER_MOVE_SECONDS`` or less
-  (every mesh but the largest), by the full result itself, finished even when newer poses come
-  meanwhile (the shown pose then lags a move or a few instead of folding behind a twist);
+  (on the benchmark's machine, every scene of its Live Edit benchmark up to 160k vertices), by the
+  full result itself, finished even when newer poses come meanwhile (the shown pose then lags a move
+  or a few instead of folding behind a twist);
 - a *resting* pose (``final=True``) is answered by the full result, the same steps from the same
   start as ``Deformer.deform`` and so equal to it to the last bit. A newer pose posted meanwhile
   cancels it between two steps;
@@ -39,8 +40,9 @@ from .parallel import on_one_core
 #: than at rest) where a warm step times the full result's steps takes at most this long (seconds).
 #: Warm steps go on from one start, and behind a far turn they fold where the full result's two
 #: starts do not: through the worker, a 14k bunny bent 150 degrees showed 30 triangles folded
-#: beyond the full result (at 0.1 s, which sent it to warm steps); at 0.4 s none, its pose a few
-#: ticks behind the hand. Only a mesh of several hundred thousand vertices takes warm steps.
+#: beyond the full result (at 0.1 s, which sent it to warm steps; a drag through the angles, timed
+#: beside the benchmark); at 0.4 s none, its pose a few ticks behind the hand. On the benchmark's
+#: machine the million-vertex grid takes warm steps, its 160k grid the full result.
 FULL_PER_MOVE_SECONDS = 0.4
 
 
@@ -67,6 +69,7 @@ class RigidWorker:
         self._thread = None
         self._drag = None  # the RigidSteps a drag continues from, on the worker thread only
         self._step_seconds = self._full_steps = None  # how long a drag's warm step took, and of how many
+        self._full_seconds = None  # how long the last full result took, once one was computed
         self.error = None  # what the last computation raised, if it failed
 
     def post(self, transforms, final=False, linear_first=False):
@@ -139,15 +142,12 @@ class RigidWorker:
         """The drag's answer at ``transforms``: the full result itself where it takes at most
         ``FULL_PER_MOVE_SECONDS``, else warm steps: one, and more until a newer pose is posted (at
         most as many as the full result takes)."""
-        if self._step_seconds is not None and self._step_seconds * self._full_steps <= FULL_PER_MOVE_SECONDS:
+        if self._full_per_move():
             # Not cancelled by a newer pose: where the full result takes longer than the time between
             # two moves (a slow or busy machine), cancelling it left a single step from the start to
-            # show, which folds behind a twist. Finished, the shown pose lags a move or two instead.
+            # show, which folds behind a twist. Finished, the shown pose lags a move or a few instead.
             self._drag = None  # a later warm step starts afresh
-            started = time.perf_counter()
             full = self._full(transforms, cancellable=False)
-            # timed again: where the machine has slowed, the next move goes back to warm steps
-            self._step_seconds = (time.perf_counter() - started) / max(1, self._full_steps)
             return RigidResult(transforms, full.positions, final=False)
         started = time.perf_counter()
         if self._drag is None:
@@ -160,12 +160,28 @@ class RigidWorker:
             self._drag.step()
         return RigidResult(transforms, self._drag.result(), final=False)
 
+    def _full_per_move(self):
+        """Return True if a moving pose gets the full result: it took at most ``FULL_PER_MOVE_SECONDS``
+        the last time one was computed (timed again at each: where the machine has slowed, the next
+        move goes back to warm steps), or before any, a warm step times the full result's steps did.
+
+        A large mesh's warm step is a restart from the last pose's coarse state, shorter than the full
+        result's (six coarse steps of its twelve, and no check of its folds where none fired), so only
+        the full result's own time tells there.
+        """
+        if self._full_seconds is not None:
+            return self._full_seconds <= FULL_PER_MOVE_SECONDS
+        return self._step_seconds is not None and self._step_seconds * self._full_steps <= FULL_PER_MOVE_SECONDS
+
     def _full(self, transforms, cancellable=True):
         """The full Rigid result at ``transforms``, or None if a newer pose arrived on the way (and
         ``cancellable``)."""
+        started = time.perf_counter()
         steps = self._deformer.rigid_steps(transforms)
         for _ in range(steps.full_steps):
             if cancellable and self._newer_posted():
                 return None
             steps.step()
-        return RigidResult(transforms, steps.result(), final=True)
+        result = RigidResult(transforms, steps.result(), final=True)
+        self._full_seconds = time.perf_counter() - started
+        return result

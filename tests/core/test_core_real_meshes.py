@@ -8,6 +8,7 @@ constraints as the reference.
 
 import numpy as np
 import pytest
+from helpers_drag import dragged
 
 from benchmarks.bench_real import igl_arap
 from benchmarks.real_cases import other_real_cases, read_dmat, surface_region, turned_in_place_cases
@@ -92,17 +93,31 @@ def test_a_drag_of_a_turn_in_place_on_the_coarse_path_shows_what_the_full_result
     as the full result is (``arap.RestFallback``), so it folds no more than the full result and
     stretches no more than 1.2 times as far, instead of showing the swung body the check replaces."""
     (case,) = turned_in_place_cases(150, ("armadillo",))
-    size = default_detail_size(case.vertices, case.triangles)
-    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
-    steps = None
-    for k in range(1, 5):
-        transforms = case.transforms(k / 4)
-        if steps is None:
-            steps = deformer.rigid_steps(transforms)
-        else:
-            steps.retarget(transforms)
-        steps.step()
+    deformer = bound(case)
+    (_transforms, steps), *_ = dragged(deformer, case, 4, every=4)
     shown = quality(case, steps.result())
     full = quality(case, deformer.deform(case.pose))
     assert shown.folded <= full.folded
     assert shown.largest <= 1.2 * full.largest
+
+
+def test_where_the_check_keeps_the_steps_from_the_rest_the_steps_are_the_full_result_and_go_on_from_it():
+    """``RigidSteps`` takes the full result's steps to the last bit also where the steps from the rest
+    are kept, and a step more goes on from them: within a hundredth of the diagonal of the full
+    result (the coarse-started line, which a second step used to bring back, has the body swung
+    0.45 of the diagonal away, and folded 10 triangles where the one kept folds 2)."""
+    (case,) = turned_in_place_cases(150, ("armadillo",))
+    deformer = bound(case)
+    full = deformer.deform(case.pose)
+    steps = deformer.rigid_steps(case.pose)
+    for _ in range(steps.full_steps):
+        steps.step()
+    np.testing.assert_array_equal(steps.result(), full)
+    steps.step()
+    assert steps.steps == steps.full_steps + 1
+    assert np.abs(steps.result() - full).max() < 0.01 * np.linalg.norm(np.ptp(case.vertices, axis=0))
+
+
+def bound(case):
+    size = default_detail_size(case.vertices, case.triangles)
+    return Deformer(case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid")
