@@ -27,19 +27,72 @@ from .real_cases import real_cases
 IGL_ARAP = "libigl ARAP (10 it)"
 DEFAULTS = "ours: defaults (Auto, Rigid)"
 
+#: Steps of the drag from rest to the pose along which ``along_the_way`` measures the jumps.
+ALONG_STEPS = 30
+
 
 def igl_arap(case, iterations=10):
     """Return libigl's ARAP of the case at its full pose, ``(n, 3)``: default energy, rest start."""
+    return igl_arap_poses(case, [case.pose], iterations)[0]
+
+
+def igl_arap_poses(case, poses, iterations=10):
+    """Return libigl's ARAP of the case at each ``(H, 4, 4)`` pose, a list of ``(n, 3)``, each from
+    the rest shape (one precomputation for all)."""
     import igl
 
     vertices = np.ascontiguousarray(case.vertices, dtype=np.float64)
-    handles, targets = case.all_targets()
+    handles = np.flatnonzero(case.handle_ids >= 0)
     data = igl.ARAPData()
     data.max_iter = iterations
     igl.arap_precomputation(vertices, case.triangles.astype(np.int64), 3, handles.astype(np.int32), data)
-    start = vertices.copy()
-    start[handles] = targets
-    return igl.arap_solve(np.ascontiguousarray(targets), data, start)
+    results = []
+    for pose in poses:
+        T = pose[case.handle_ids[handles]]
+        targets = np.einsum("kab,kb->ka", T[:, :3, :3], vertices[handles]) + T[:, :3, 3]
+        start = vertices.copy()
+        start[handles] = targets
+        results.append(igl.arap_solve(np.ascontiguousarray(targets), data, start))
+    return results
+
+
+def along_the_way(case, steps=ALONG_STEPS):
+    """Return ``{method: (largest, median)}``: the largest and the median move of a vertex between
+    neighbouring poses of a drag from rest to the pose in ``steps`` equal steps (``case.transforms``),
+    over the box diagonal, for the defaults (the core, as the add-on binds it) and libigl's ARAP.
+
+    A result chosen per pose between two minima of the energy jumps where the choice flips; one
+    that follows the handles changes about as much from step to step as the handles do.
+    """
+    from deform_addon.core import Deformer
+    from deform_addon.core.quality import largest_moves
+    from deform_addon.core.smooth_rest import default_detail_size
+
+    poses = [case.transforms(k / steps) for k in range(steps + 1)]
+    size = float(np.float32(default_detail_size(case.vertices, case.triangles)))  # as the add-on stores it
+    deformer = Deformer(
+        case.vertices, case.triangles, case.handle_ids, detail_size=size, rotations="rigid", n_handles=case.n_handles
+    )
+    jumps = {}
+    for method, results in (
+        (DEFAULTS, [deformer.deform(pose) for pose in poses]),
+        (IGL_ARAP, igl_arap_poses(case, poses)),
+    ):
+        moves = largest_moves(case.vertices, results)
+        jumps[method] = (float(moves.max()), float(np.median(moves)))
+    return jumps
+
+
+def along_markdown(rows, steps=ALONG_STEPS):
+    """The table of ``along_the_way`` for ``[(case, jumps)]``."""
+    lines = [
+        f"| case | {DEFAULTS}: largest / median jump | {IGL_ARAP}: largest / median jump |",
+        "| --- | ---: | ---: |",
+    ]
+    for case, jumps in rows:
+        cells = [f"{100 * jumps[method][0]:.1f} / {100 * jumps[method][1]:.1f}" for method in (DEFAULTS, IGL_ARAP)]
+        lines.append(f"| {case.mesh} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def measure_scene(case):
@@ -97,7 +150,14 @@ def main(argv=None):
         compact_markdown(results),
         verdicts(results),
     ]
-    data = {"real": report.plain_rows(results)}
+    along = [(case, along_the_way(case)) for case, _ in results]
+    sections += [
+        f"Along the way: the largest / median move of a vertex between neighbouring poses of a drag from"
+        f" rest to the pose in {ALONG_STEPS} equal steps, in % of the box diagonal (the core, as the add-on"
+        f" binds it; libigl's ARAP from the rest shape at every pose):",
+        along_markdown(along),
+    ]
+    data = {"real": report.plain_rows(results), "along": [(case.mesh, jumps) for case, jumps in along]}
     report.write_outputs(args.out, "real", "Real meshes pulled and turned", started, machine, sections, data)
 
 

@@ -1,4 +1,5 @@
-"""Measures of how much a deformation distorts a mesh: edge stretch, folded triangles, handle misses.
+"""Measures of how much a deformation distorts a mesh: edge stretch, folded triangles, handle misses,
+and how far it jumps between neighbouring poses.
 
 These are the numbers the quality benchmark and the tests judge a deformation by, for any method
 (this package's or Blender's Laplacian Deform), so they take plain arrays and nothing else.
@@ -83,3 +84,14 @@ def measure(rest, deformed, triangles, handle_vertices=None, handle_targets=None
         folded=max(0, folded),
         handle_miss=miss,
     )
+
+
+def largest_moves(rest, poses):
+    """Return ``(k - 1,)``: how far the vertex that moves most moves between each two neighbouring
+    of ``k`` ``(n, 3)`` poses, in box diagonals of the ``(n, 3)`` rest positions. Along a drag or an
+    animation in small steps these stay close to their median; a result that flips between two
+    minima of an energy jumps."""
+    diagonal = float(np.linalg.norm(np.ptp(np.asarray(rest), axis=0)))
+    neighbours = zip(poses[:-1], poses[1:], strict=True)
+    moves = [np.linalg.norm(np.subtract(after, before), axis=1).max() for before, after in neighbours]
+    return np.array(moves) / diagonal
