@@ -385,12 +385,12 @@ class RestFallback:
     does not, ``steps_from_rest`` steps from the rest follow, and the result of fewer folds is kept
     (a non-finite one never is); later steps and retargets go on from the one kept.
 
-    The coarse problem starts from the handles' rotations blended over the body, and a handle
-    turned far in place (150 degrees on the armadillo) can swing the whole body round: 8 folded
-    triangles where libigl's ARAP folds 2. Steps from the rest keep the body still (2 there), at
-    the cost of a few full steps, taken only where the coarse result folds. A drag's warm restart
-    from the coarse state is checked the same way (``deformer.RigidSteps``), so that it shows what
-    the full result would keep at its pose. It has ``RigidIterate``'s interface; ``steps`` counts
+    The coarse problem's clusters settle in a few steps, and behind a far turn in place they can
+    fold where steps from the rest do not: libigl's fertility subdivided to 68k vertices, one end
+    turned 150 degrees in place, folds 12 triangles without the check and 3 with it (ARAP 2). The
+    steps from the rest cost a few full steps, taken only where the coarse result folds. A drag's
+    warm restart from the coarse state is checked the same way (``deformer.RigidSteps``), so that it
+    shows what the full result would keep at its pose. It has ``RigidIterate``'s interface; ``steps`` counts
     the steps taken through it.
     """
 

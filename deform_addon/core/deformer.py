@@ -13,9 +13,10 @@ Two options go past the course, both off by default (then the method is the cour
   rotations blended with the basis's weights (``smooth_rest``): still one product per move.
 - ``rotations="rigid"``: the result is refined by as-rigid-as-possible steps (``arap``: spokes and
   rims, with Smooth ARAP's smoothness term) that keep S, details and all, as rigid as possible,
-  starting from the handles' rotations blended with the basis's weights: bends and twists turn the
-  surface like a rod instead of shearing or pinching it, and a grabbed handle stretches its
-  surroundings instead of folding them.
+  starting from the handles' rotations blended with the basis's weights (on a large mesh, from
+  their twists: ``Deformer._spread_rotations``): bends and twists turn the surface like a rod
+  instead of shearing or pinching it, and a grabbed handle stretches its surroundings instead of
+  folding them.
   The smooth deformed stage B' is the same refinement of B.
   A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of
   ``STAGES_LATER_ABOVE`` free vertices or more returns once the rigid system is built, having
@@ -41,7 +42,7 @@ from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
 from .details import Details
 from .parallel import Beside
-from .rotations import blended_rotations, quaternion_product
+from .rotations import blend_quaternions, blended_rotations, quaternion, quaternion_product, twist_about
 from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
@@ -485,6 +486,7 @@ class Deformer:
         self._handle_vertices = handle_vertices
         self._handle_rest_t = np.vstack([self._rest_t[:, handle_vertices], np.ones((1, len(handle_vertices)))])
         self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
+        self._handle_lines = _lines_to_the_others(self._handle_rest_t[:3], self._handle_bounds)
         self._free = free
         self._constrained = constrained
         self._lay_out_moves(free, handle_vertices, constrained)
@@ -562,9 +564,10 @@ class Deformer:
         self._handle_targets_into(transforms, smooth_work)
         return smooth_free
 
-    def _handle_targets_into(self, transforms, work):
-        """Write the handle vertices' targets ``T_h [X; 1]`` into their columns of ``(3, n)`` work."""
-        n_free = len(self._free)
+    def _handle_targets_into(self, transforms, work, first=None):
+        """Write the handle vertices' targets ``T_h [X; 1]`` into their columns of ``(3, n)`` work (from
+        column ``first`` on, by default after the free vertices')."""
+        n_free = len(self._free) if first is None else first
         bounds = self._handle_bounds
         for h in range(self.n_handles):
             block = slice(bounds[h], bounds[h + 1])
@@ -595,7 +598,8 @@ class Deformer:
 
         The first step takes the handles' rotations blended with the basis's weights (a twist then
         turns instead of pinching, and the start positions do not matter), or on a large mesh the
-        rotations the coarse problem settles on from those; the others fit them. Below
+        rotations the coarse problem settles on from the handles' spread rotations
+        (``_spread_rotations``); the others fit them. Below
         ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
         of fewer folded triangles, then of lower energy (``arap.RivalStarts``: a handle turned in
         place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
@@ -616,7 +620,7 @@ class Deformer:
         coarse = CoarseIterate(
             system.coarse,
             fixed_t[:, system.fixed_used],
-            blended_rotations(transforms, system.coarse.cluster_weights(self._phi_t[3::4])),
+            self._spread_rotations(transforms, handles, system.coarse.cluster_weights(self._phi_t[3::4])),
             handles,
         )
         for _ in range(COARSE_STEPS):
@@ -643,6 +647,39 @@ class Deformer:
     def _handle_rotations(self, transforms):
         """Return the ``(4, H)`` quaternions of the handles' own rotations (on one hemisphere)."""
         return blended_rotations(transforms, np.eye(self.n_handles))
+
+    def _spread_rotations(self, transforms, handles, weights):
+        """Return ``(4, k)`` quaternions: what of the ``(4, H)`` rotations of ``(H, 4, 4)`` handle
+        transforms spreads over the body, blended with ``(H, k)`` weights (each column summing to 1):
+        the start of the coarse problem's clusters (``_start_rigid``).
+
+        The handles turn together by the rotation that fits all their vertices' targets best
+        (``_common_turn``: all of a rigid motion of every handle); past that, each handle spreads its
+        twist about the line from its centroid to the other handles' (``rotations.twist_about``), and
+        all of its rotation where there is no other handle. Its swing across that line stays with
+        it: a handle turned in place bends the body next to it, while the blend of the whole turn
+        swung the body round as far as its weights reach (on the armadillo, an end turned 150
+        degrees in place folded 8 triangles where libigl's ARAP folds 2, and the steps from the rest
+        that then replaced the result made an animated turn jump by 0.41 of the diagonal between
+        two poses 5 degrees apart). The start changes with the transforms as smoothly as they do.
+        """
+        common = np.repeat(self._common_turn(transforms)[:, None], handles.shape[1], axis=1)
+        twists = twist_about(quaternion_product(_conjugate(common), handles), self._handle_lines)
+        return blend_quaternions(quaternion_product(common, twists), weights)
+
+    def _common_turn(self, transforms):
+        """Return the ``(4,)`` quaternion of the rotation that best fits the handle vertices' rest
+        positions to their targets under ``(H, 4, 4)`` transforms (Kabsch's), the identity for fewer
+        than three handle vertices."""
+        rest = self._handle_rest_t[:3]
+        if rest.shape[1] < 3:
+            return np.array([1.0, 0.0, 0.0, 0.0])
+        targets = np.empty_like(rest)
+        self._handle_targets_into(transforms, targets, first=0)
+        covariance = (rest - rest.mean(axis=1, keepdims=True)) @ (targets - targets.mean(axis=1, keepdims=True)).T
+        u, _, vt = np.linalg.svd(covariance)  # v diag(1, 1, d) u^T maps the rest onto the targets
+        mirror = np.diag([1.0, 1.0, 1.0 if np.linalg.det(vt.T @ u.T) >= 0 else -1.0])
+        return quaternion(vt.T @ mirror @ u.T)
 
     def _own_handle_rotations(self, handles):
         """Return ``(4, n_c)``: each handle vertex's own handle's of the ``(4, H)`` rotations."""
@@ -836,7 +873,9 @@ class RigidSteps:
                     self._blended = deformer._blended_rotations(self.transforms)
                 else:
                     self._cluster_weights = self._iterate.system.coarse.cluster_weights(deformer._phi_t[3::4])
-                    self._blended = blended_rotations(self.transforms, self._cluster_weights)
+                    self._blended = deformer._spread_rotations(
+                        self.transforms, deformer._handle_rotations(self.transforms), self._cluster_weights
+                    )
         #: How many steps from the start make the full result (``Deformer.deform``'s).
         self.full_steps = deformer._full_steps("rest") if len(deformer._free) else 0
 
@@ -888,10 +927,12 @@ class RigidSteps:
             deformer._handle_targets_into(transforms, self._work)
             fixed_t = self._work[:, deformer._constrained_columns]
             if self._coarse is not None:  # the clusters' rotations turn; the next step restarts from them
-                old_clusters, self._blended = self._blended, blended_rotations(transforms, self._cluster_weights)
+                handles = deformer._handle_rotations(transforms)
+                old_clusters = self._blended
+                self._blended = deformer._spread_rotations(transforms, handles, self._cluster_weights)
                 self._coarse.retarget(
                     fixed_t[:, self._iterate.system.fixed_used],
-                    deformer._handle_rotations(transforms),
+                    handles,
                     turn=quaternion_product(self._blended, _conjugate(old_clusters)),
                 )
                 self._restart = True
@@ -921,6 +962,25 @@ class RigidSteps:
 def handles_without_vertex_warning(handles):
     """Return the sentence of ``Deformer.warnings`` about the handles ``(k,)`` int that have no vertex."""
     return f"Handles {np.asarray(handles).tolist()} have no vertex; their transforms have no effect."
+
+
+def _lines_to_the_others(handle_rest_t, bounds):
+    """Return ``(3, H)`` unit vectors: from each handle's rest centroid to the centroid of the other
+    handles' vertices; zero for a handle with no vertex or no other handle.
+
+    handle_rest_t: ``(3, k)`` the handle vertices' rest positions, handle by handle; bounds: ``(H + 1,)``
+    where each handle's columns start (and the last ends)."""
+    counts = np.diff(bounds)
+    sums = np.zeros((3, len(counts)))
+    for h in range(len(counts)):
+        sums[:, h] = handle_rest_t[:, bounds[h] : bounds[h + 1]].sum(axis=1)
+    lines = np.zeros((3, len(counts)))
+    for h in np.flatnonzero((counts > 0) & (counts.sum() > counts)):
+        line = (sums.sum(axis=1) - sums[:, h]) / (counts.sum() - counts[h]) - sums[:, h] / counts[h]
+        length = np.linalg.norm(line)
+        if length > 0:
+            lines[:, h] = line / length
+    return lines
 
 
 def _conjugate(quaternions):

@@ -17,12 +17,39 @@ def blended_rotations(transforms, weights):
         if np.linalg.det(rotation) < 0:
             rotation = u @ np.diag([1.0, 1.0, -1.0]) @ vt
         quaternions[h] = quaternion(rotation)
+    return blend_quaternions(quaternions.T, weights)
+
+
+def blend_quaternions(quaternions, weights):
+    """Return ``(4, k)`` unit quaternions: ``(4, H)`` unit quaternions blended with ``(H, k)`` weights,
+    each taken on the hemisphere of the first (the identity where a blend cancels out)."""
+    quaternions = np.array(quaternions, dtype=np.float64).T  # (H, 4)
     quaternions[quaternions @ quaternions[0] < 0] *= -1
     blended = quaternions.T @ weights
     length = np.sqrt((blended * blended).sum(axis=0))
     blended[:, length < 1e-12] = np.array([1.0, 0.0, 0.0, 0.0])[:, None]
     length[length < 1e-12] = 1.0
     return blended / length
+
+
+def twist_about(quaternions, axes):
+    """Return ``(4, H)``: the twist of each of ``(4, H)`` unit quaternions about its ``(3, H)`` unit
+    axis, the turn about the axis in the swing-twist split ``q = swing twist`` (the swing turns the
+    axis itself). A zero axis keeps the whole rotation; half a turn about an axis across the given
+    one has no twist (the identity).
+    """
+    quaternions = np.asarray(quaternions, dtype=np.float64)
+    axes = np.asarray(axes, dtype=np.float64)
+    along = (quaternions[1:] * axes).sum(axis=0)
+    twist = np.vstack([quaternions[0], along * axes])
+    length = np.sqrt(quaternions[0] ** 2 + along**2)
+    none = length < 1e-12
+    twist[:, none] = np.array([1.0, 0.0, 0.0, 0.0])[:, None]
+    length[none] = 1.0
+    twist /= length
+    whole = (axes * axes).sum(axis=0) == 0
+    twist[:, whole] = quaternions[:, whole]
+    return twist
 
 
 def fit_quaternions(covariance, start, steps):

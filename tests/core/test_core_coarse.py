@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpers_drag import dragged
 
+from benchmarks.bench_real import igl_arap
 from benchmarks.cases import rotation_about, tube_scene
 from benchmarks.real_cases import other_real_cases
 from deform_addon.core import Deformer, kernels
@@ -70,14 +71,15 @@ def test_the_coarse_path_pulls_a_real_mesh_as_well_as_the_full_steps(monkeypatch
 def test_a_large_tube_bent_in_place_does_not_fold_at_the_turned_handle():
     """47k vertices (the coarse path by default), the top turned 150 degrees in place: the clusters
     next to the handle turn into its rotation instead of jumping at its border (which folded 24
-    triangles there; the full steps fold 7, libigl's ARAP 4). The full problem's step is the plain
-    cotangent system's there: with Smooth ARAP's term it folded 2, at 1.5 times the solve."""
+    triangles there; the full steps fold 7, libigl's ARAP 4 at a largest stretch of 1.63). The full
+    problem's step is the plain cotangent system's there: with Smooth ARAP's term it folded 2, at
+    1.5 times the solve."""
     case = tube_scene("bumpy tube bent 150", "bend", 150, around=192)
     deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
     assert deformer._rigid_system("rest").coarse is not None
-    ours = quality(case, deformer.deform(case.pose))
-    assert ours.folded <= 3
-    assert ours.largest <= 1.6
+    ours, reference = quality(case, deformer.deform(case.pose)), quality(case, igl_arap(case))
+    assert ours.folded <= min(3, reference.folded)
+    assert ours.largest <= 1.1 * reference.largest
     assert ours.handle_miss <= 1e-12
 
 

@@ -13,7 +13,7 @@ from helpers_drag import dragged
 from benchmarks.bench_real import igl_arap
 from benchmarks.real_cases import other_real_cases, read_dmat, surface_region, turned_in_place_cases
 from deform_addon.core import Deformer
-from deform_addon.core.quality import measure
+from deform_addon.core.quality import largest_moves, measure
 from deform_addon.core.smooth_rest import default_detail_size
 
 SCENES = {case.mesh: case for case in other_real_cases()}
@@ -85,6 +85,21 @@ def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(mesh, degrees)
     assert ours.folded <= reference.folded
     assert ours.largest <= 1.1 * reference.largest
     assert ours.handle_miss <= 1e-12
+
+
+def test_a_keyframed_turn_in_place_moves_the_mesh_as_smoothly_as_the_handle():
+    """The armadillo's end turned from 0 to 150 degrees in place in steps of 5, every pose computed
+    from scratch as a render's frame is: no vertex moves more than 2% of the diagonal between two
+    neighbouring poses, nor more than twice the median move (libigl's ARAP: 0.7% and 0.4%). The
+    coarse problem's clusters used to start from the whole turn blended over the body, which swung
+    it round; where the check then kept the steps from the rest instead, the body jumped by 0.41 of
+    the diagonal from one pose to the next."""
+    (case,) = turned_in_place_cases(150, ("armadillo",))
+    deformer = bound(case)
+    assert deformer._rigid_system("rest").coarse is not None
+    moves = largest_moves(case.vertices, [deformer.deform(case.path(k / 30)) for k in range(31)])
+    assert max(moves) <= 0.02
+    assert max(moves) <= 2 * np.median(moves)
 
 
 def test_a_drag_of_a_turn_in_place_on_the_coarse_path_shows_what_the_full_result_keeps():
