@@ -76,8 +76,11 @@ SECTIONS = (
         "with one end turned 150 degrees in place as an Empty rotated with R, with the same measures, "
         "beside libigl's ARAP (its default spokes-and-rims energy, 10 iterations from rest, the same hard "
         "constraints) and Laplacian Deform. The armadillo turned in place is on the coarse path (from 20k "
-        "free vertices on the rigid steps settle on clusters first), where a result that folds is "
-        "checked against steps from the rest (since 0.3.9; see the user guide's limits).",
+        "free vertices on the rigid steps settle on clusters first), whose start spreads each handle's "
+        "twist but not its swing (since 0.3.10), and where a result that folds is checked against steps "
+        "from the rest (since 0.3.9; see the user guide's limits). The *along the way* table drags each "
+        "scene from rest to its pose and measures how far any vertex moves from one step to the next: "
+        "a result that flips between two minima of the energy jumps there.",
         sheets="real_*.png",
         sheets_show="rest, Auto detail size with Linear, the defaults (Auto, Rigid), libigl's ARAP, "
         "Laplacian Deform (3 iterations)",
