@@ -487,6 +487,7 @@ class Deformer:
         self._handle_rest_t = np.vstack([self._rest_t[:, handle_vertices], np.ones((1, len(handle_vertices)))])
         self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
         self._handle_lines = _lines_to_the_others(self._handle_rest_t[:3], self._handle_bounds)
+        self._handle_moments = _moments_about_the_centroid(self._handle_rest_t[:3], self._handle_bounds)
         self._free = free
         self._constrained = constrained
         self._lay_out_moves(free, handle_vertices, constrained)
@@ -564,10 +565,9 @@ class Deformer:
         self._handle_targets_into(transforms, smooth_work)
         return smooth_free
 
-    def _handle_targets_into(self, transforms, work, first=None):
-        """Write the handle vertices' targets ``T_h [X; 1]`` into their columns of ``(3, n)`` work (from
-        column ``first`` on, by default after the free vertices')."""
-        n_free = len(self._free) if first is None else first
+    def _handle_targets_into(self, transforms, work):
+        """Write the handle vertices' targets ``T_h [X; 1]`` into their columns of ``(3, n)`` work."""
+        n_free = len(self._free)
         bounds = self._handle_bounds
         for h in range(self.n_handles):
             block = slice(bounds[h], bounds[h + 1])
@@ -670,13 +670,17 @@ class Deformer:
     def _common_turn(self, transforms):
         """Return the ``(4,)`` quaternion of the rotation that best fits the handle vertices' rest
         positions to their targets under ``(H, 4, 4)`` transforms (Kabsch's), the identity for fewer
-        than three handle vertices."""
-        rest = self._handle_rest_t[:3]
-        if rest.shape[1] < 3:
+        than three handle vertices.
+
+        The targets are affine in the rest positions, so their covariance with the rest about its
+        centroid, ``sum (x - c) (T_h [x; 1])^T``, is ``sum_h S_h A_h^T + s_h t_h^T`` over the handles'
+        moments (``_moments_about_the_centroid``): a few products a move, whatever the handles' size.
+        """
+        moments, offsets = self._handle_moments
+        if len(self._handle_vertices) < 3:
             return np.array([1.0, 0.0, 0.0, 0.0])
-        targets = np.empty_like(rest)
-        self._handle_targets_into(transforms, targets, first=0)
-        covariance = (rest - rest.mean(axis=1, keepdims=True)) @ (targets - targets.mean(axis=1, keepdims=True)).T
+        linear, shift = transforms[:, :3, :3], transforms[:, :3, 3]
+        covariance = np.einsum("hac,hbc->ab", moments, linear) + offsets.T @ shift
         u, _, vt = np.linalg.svd(covariance)  # v diag(1, 1, d) u^T maps the rest onto the targets
         mirror = np.diag([1.0, 1.0, 1.0 if np.linalg.det(vt.T @ u.T) >= 0 else -1.0])
         return quaternion(vt.T @ mirror @ u.T)
@@ -981,6 +985,20 @@ def _lines_to_the_others(handle_rest_t, bounds):
         if length > 0:
             lines[:, h] = line / length
     return lines
+
+
+def _moments_about_the_centroid(handle_rest_t, bounds):
+    """Return ``(H, 3, 3)`` and ``(H, 3)``: each handle's ``S_h = sum (x - c) x^T`` and
+    ``s_h = sum (x - c)`` over its vertices' rest positions x, about the centroid c of all of them.
+
+    handle_rest_t, bounds: as for ``_lines_to_the_others``."""
+    centred = handle_rest_t - handle_rest_t.mean(axis=1, keepdims=True) if handle_rest_t.shape[1] else handle_rest_t
+    moments, offsets = np.zeros((len(bounds) - 1, 3, 3)), np.zeros((len(bounds) - 1, 3))
+    for h in range(len(bounds) - 1):
+        block = slice(bounds[h], bounds[h + 1])
+        moments[h] = centred[:, block] @ handle_rest_t[:, block].T
+        offsets[h] = centred[:, block].sum(axis=1)
+    return moments, offsets
 
 
 def _conjugate(quaternions):
