@@ -15,6 +15,7 @@ and one picture per scene, ``real_<scene>.png`` (rest, Auto + Linear, the defaul
 Laplacian Deform 3 iterations).
 """
 
+import dataclasses
 import time
 
 import numpy as np
@@ -42,14 +43,13 @@ def igl_arap_poses(case, poses, iterations=10):
     import igl
 
     vertices = np.ascontiguousarray(case.vertices, dtype=np.float64)
-    handles = np.flatnonzero(case.handle_ids >= 0)
+    handles, _ = case.all_targets()
     data = igl.ARAPData()
     data.max_iter = iterations
     igl.arap_precomputation(vertices, case.triangles.astype(np.int64), 3, handles.astype(np.int32), data)
     results = []
     for pose in poses:
-        T = pose[case.handle_ids[handles]]
-        targets = np.einsum("kab,kb->ka", T[:, :3, :3], vertices[handles]) + T[:, :3, 3]
+        _, targets = dataclasses.replace(case, pose=pose).all_targets()
         start = vertices.copy()
         start[handles] = targets
         results.append(igl.arap_solve(np.ascontiguousarray(targets), data, start))
@@ -83,7 +83,7 @@ def along_the_way(case, steps=ALONG_STEPS):
     return jumps
 
 
-def along_markdown(rows, steps=ALONG_STEPS):
+def along_markdown(rows):
     """The table of ``along_the_way`` for ``[(case, jumps)]``."""
     lines = [
         f"| case | {DEFAULTS}: largest / median jump | {IGL_ARAP}: largest / median jump |",

@@ -486,8 +486,7 @@ class Deformer:
         self._handle_vertices = handle_vertices
         self._handle_rest_t = np.vstack([self._rest_t[:, handle_vertices], np.ones((1, len(handle_vertices)))])
         self._handle_bounds = np.searchsorted(ids[handle_vertices], np.arange(n_handles + 1))
-        self._handle_lines = _lines_to_the_others(self._handle_rest_t[:3], self._handle_bounds)
-        self._handle_moments = _moments_about_the_centroid(self._handle_rest_t[:3], self._handle_bounds)
+        self._handle_lines, self._handle_moments = _handle_geometry(self._handle_rest_t[:3], self._handle_bounds)
         self._free = free
         self._constrained = constrained
         self._lay_out_moves(free, handle_vertices, constrained)
@@ -674,7 +673,7 @@ class Deformer:
 
         The targets are affine in the rest positions, so their covariance with the rest about its
         centroid, ``sum (x - c) (T_h [x; 1])^T``, is ``sum_h S_h A_h^T + s_h t_h^T`` over the handles'
-        moments (``_moments_about_the_centroid``): a few products a move, whatever the handles' size.
+        moments (``_handle_geometry``): a few products a move, whatever the handles' size.
         """
         moments, offsets = self._handle_moments
         if len(self._handle_vertices) < 3:
@@ -968,37 +967,31 @@ def handles_without_vertex_warning(handles):
     return f"Handles {np.asarray(handles).tolist()} have no vertex; their transforms have no effect."
 
 
-def _lines_to_the_others(handle_rest_t, bounds):
-    """Return ``(3, H)`` unit vectors: from each handle's rest centroid to the centroid of the other
-    handles' vertices; zero for a handle with no vertex or no other handle.
+def _handle_geometry(handle_rest_t, bounds):
+    """Return what the spread start needs of the handles' rest shape, in one pass over their vertices:
+    ``(3, H)`` unit lines from each handle's centroid to the centroid of the other handles' vertices
+    (zero for a handle with no vertex or no other handle), and ``(H, 3, 3)``, ``(H, 3)`` moments
+    ``S_h = sum (x - c) x^T`` and ``s_h = sum (x - c)`` over each handle's rest positions x, about the
+    centroid c of all of them (``Deformer._common_turn``).
 
     handle_rest_t: ``(3, k)`` the handle vertices' rest positions, handle by handle; bounds: ``(H + 1,)``
     where each handle's columns start (and the last ends)."""
+    n_handles = len(bounds) - 1
     counts = np.diff(bounds)
-    sums = np.zeros((3, len(counts)))
-    for h in range(len(counts)):
-        sums[:, h] = handle_rest_t[:, bounds[h] : bounds[h + 1]].sum(axis=1)
-    lines = np.zeros((3, len(counts)))
+    centre = handle_rest_t.mean(axis=1) if handle_rest_t.shape[1] else np.zeros(3)
+    sums, moments = np.zeros((3, n_handles)), np.zeros((n_handles, 3, 3))
+    for h in range(n_handles):
+        block = handle_rest_t[:, bounds[h] : bounds[h + 1]]
+        sums[:, h] = block.sum(axis=1)
+        moments[h] = (block - centre[:, None]) @ block.T
+    offsets = (sums - counts * centre[:, None]).T
+    lines = np.zeros((3, n_handles))
     for h in np.flatnonzero((counts > 0) & (counts.sum() > counts)):
         line = (sums.sum(axis=1) - sums[:, h]) / (counts.sum() - counts[h]) - sums[:, h] / counts[h]
         length = np.linalg.norm(line)
         if length > 0:
             lines[:, h] = line / length
-    return lines
-
-
-def _moments_about_the_centroid(handle_rest_t, bounds):
-    """Return ``(H, 3, 3)`` and ``(H, 3)``: each handle's ``S_h = sum (x - c) x^T`` and
-    ``s_h = sum (x - c)`` over its vertices' rest positions x, about the centroid c of all of them.
-
-    handle_rest_t, bounds: as for ``_lines_to_the_others``."""
-    centred = handle_rest_t - handle_rest_t.mean(axis=1, keepdims=True) if handle_rest_t.shape[1] else handle_rest_t
-    moments, offsets = np.zeros((len(bounds) - 1, 3, 3)), np.zeros((len(bounds) - 1, 3))
-    for h in range(len(bounds) - 1):
-        block = slice(bounds[h], bounds[h + 1])
-        moments[h] = centred[:, block] @ handle_rest_t[:, block].T
-        offsets[h] = centred[:, block].sum(axis=1)
-    return moments, offsets
+    return lines, (moments, offsets)
 
 
 def _conjugate(quaternions):
