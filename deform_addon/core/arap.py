@@ -12,10 +12,10 @@ Each step fits every R_i to the triangles around it (local) and solves ``K_ff p_
 of t) c_t,ab (s_a - s_b)``, Rbar_t the mean of the rotations of t's corners).
 
 Below ``COARSE_ABOVE`` free vertices (``deformer``), the steps run from two starts side by side, the
-handles' blended rotations and the rest, and the result is the one that folds fewer triangles
-(``RivalStarts``): a handle turned in place needs the second. Above it, up to ``FALLBACK_BELOW``,
-a result of the coarse problem's rotations that folds is checked against steps from the rest
-(``RestFallback``).
+handles' blended rotations and the rest, and the result is the one that folds fewer triangles,
+weighed against its energy (``RivalStarts``): a handle turned in place needs the second. Above it,
+up to ``FALLBACK_BELOW``, a result of the coarse problem's rotations that folds is checked against
+steps from the rest (``RestFallback``).
 
 The local fit needs no 3x3 SVD: the best rotation is the dominant eigenvector of Horn's symmetric
 4x4 matrix of the covariance, found by a few power iterations that start from the last step's
@@ -50,6 +50,13 @@ from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 #: Power iterations for the rotations: on the first step (from the identity) and on every later one.
 FIRST_POWER_STEPS = 24
 POWER_STEPS = 3
+
+#: In ``RivalStarts``, a start with one folded triangle more wins if its energy is this many times
+#: lower (and ``RestFallback`` keeps the steps from the rest only where they spare folds at no more
+#: than that cost). Along the benchmark's drags the starts from rest that fold twists are lower by
+#: at most 1.6 times over all their extra folds (the bumpy tube twisted 180 degrees: 16 folds more,
+#: 1.6 times lower), and the bunny's turn in place's rest start, one fold more, 2.3 times lower.
+ENERGY_PER_FOLD = 1.4
 
 
 class RigidRefinement:
@@ -321,17 +328,21 @@ class RigidIterate:
 
 class RivalStarts:
     """Two ``RigidIterate`` of one problem from different starts, stepped side by side; after
-    ``decide_after`` steps (or at a retarget), the one with fewer folded triangles, then the lower
-    energy (``RigidRefinement.energy``), goes on alone.
+    ``decide_after`` steps (or at a retarget), the one of the lower score goes on alone: its folded
+    triangles plus the logarithm of its energy (``RigidRefinement.energy``) to the base
+    ``ENERGY_PER_FOLD``, so that a fold more is taken for an energy that many times lower.
 
     No one start suits every pose. The handles' rotations blended over the free region turn a twist
     instead of pinching it, but for a handle turned in place (an Empty rotated with R) they spread
     the turn over the whole body, and the steps then stop far from the minimum: on libigl's
     tutorial meshes the energy was 2 to 3 times ARAP's, and up to 13 triangles folded where ARAP's
-    folded none. Started from rest, as libigl starts, the same steps fold some twists instead.
-    Judged by energy alone, the rest start won twists it folded, so folds come first. The first
-    iterate (the blended start) wins ties. It has ``RigidIterate``'s interface: until the decision,
-    its positions are the first's.
+    folded none. Started from rest, as libigl starts, the same steps fold some twists instead, at
+    an energy only up to a third lower: judged by energy alone, the rest start won twists it folded.
+    Judged by folds first, one fold that came and went made an animated turn jump: the bunny's end
+    turned in place, the rest start 2.3 times lower in energy but one triangle folded at one pose of
+    thirty, swapped in the blended start's swung body for that pose alone (35% of the diagonal away
+    from both neighbours). The first iterate (the blended start) wins ties. It has
+    ``RigidIterate``'s interface: until the decision, its positions are the first's.
     """
 
     def __init__(self, iterates, decide_after):
@@ -370,20 +381,17 @@ class RivalStarts:
     def _decide(self):
         if self.decided:
             return
-        # fewer folds first (what an artist sees; a start gone non-finite never wins), then the lower energy
-        folds = [folds_unless_lost(iterate) for iterate in self._iterates]
-        fewest = [iterate for iterate, count in zip(self._iterates, folds, strict=True) if count == min(folds)]
-        if len(fewest) > 1 and np.isfinite(min(folds)):
-            energies = [iterate.energy() for iterate in fewest]
-            fewest = [fewest[int(np.argmin(energies))]]
-        self._iterates = fewest[:1]
+        scores = [_start_score(iterate) for iterate in self._iterates]
+        self._iterates = [self._iterates[int(np.argmin(scores))]]  # the first of the lowest
 
 
 class RestFallback:
     """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
     rotations, whose ``last_step``-th step also checks its result: where it folds triangles the rest
-    does not, ``steps_from_rest`` steps from the rest follow, and the result of fewer folds is kept
-    (a non-finite one never is); later steps and retargets go on from the one kept.
+    does not, ``steps_from_rest`` steps from the rest follow, and they are kept if they fold fewer
+    triangles, unless their energy is higher by more than ``ENERGY_PER_FOLD`` a fold spared
+    (``RivalStarts``' score; a non-finite result is never kept); later steps and retargets go on
+    from the one kept.
 
     The coarse problem's clusters settle in a few steps, and behind a far turn in place they can
     fold where steps from the rest do not: libigl's fertility subdivided to 68k vertices, one end
@@ -420,7 +428,8 @@ class RestFallback:
         from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
         for _ in range(self._steps_from_rest):
             from_rest.step()
-        if folds_unless_lost(from_rest) < folds:
+        # fewer folds, and not bought with an energy more than ENERGY_PER_FOLD times higher a fold
+        if folds_unless_lost(from_rest) < folds and _start_score(from_rest) < _start_score(self._iterate):
             self._kept = from_rest
 
     def folds(self):
@@ -433,6 +442,15 @@ class RestFallback:
         self._kept.retarget(fixed_t, *args, **kwargs)
         self._iterate = self._kept  # no second check: the drag goes on from the one kept
         self._fixed_t = np.array(fixed_t)
+
+
+def _start_score(iterate):
+    """Return what ``RivalStarts`` compares: folded triangles plus ``log(energy) / log(ENERGY_PER_FOLD)``,
+    infinite where a position is not finite (a start gone non-finite never wins)."""
+    folds = folds_unless_lost(iterate)
+    if not np.isfinite(folds):
+        return np.inf
+    return folds + np.log(max(iterate.energy(), np.finfo(np.float64).tiny)) / np.log(ENERGY_PER_FOLD)
 
 
 def folds_unless_lost(iterate):

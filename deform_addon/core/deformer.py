@@ -600,8 +600,8 @@ class Deformer:
         rotations the coarse problem settles on from the handles' spread rotations
         (``_spread_rotations``); the others fit them. Below
         ``COARSE_ABOVE`` a second start from the rest runs beside it, and the full result is the one
-        of fewer folded triangles, then of lower energy (``arap.RivalStarts``: a handle turned in
-        place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
+        of fewer folded triangles weighed against its energy (``arap.RivalStarts``: a handle turned
+        in place); up to ``FALLBACK_BELOW``, a coarse result that folds is checked against steps from the
         rest (``_from_coarse``).
         """
         system = self._rigid_system(surface)

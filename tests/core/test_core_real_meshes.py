@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers_drag import dragged
 
-from benchmarks.bench_real import igl_arap
+from benchmarks.bench_real import igl_arap, igl_arap_poses
 from benchmarks.real_cases import other_real_cases, read_dmat, surface_region, turned_in_place_cases
 from deform_addon.core import Deformer
 from deform_addon.core.quality import largest_moves, measure
@@ -75,7 +75,7 @@ def test_a_surface_region_follows_the_edges_not_the_straight_line():
 def test_a_handle_turned_in_place_folds_no_more_than_libigls_arap(mesh, degrees):
     """An Empty rotated with R where it stands: the handles' blended rotations spread the turn over
     the whole body, and the steps from them alone folded up to 13 triangles on the cheburashka where
-    ARAP folds none; the start from rest is kept where it folds fewer (``arap.RivalStarts``; on the
+    ARAP folds none; the start from rest is kept where it scores lower (``arap.RivalStarts``; on the
     armadillo, 43k vertices and so on the coarse path, ``arap.RestFallback``)."""
     (case,) = turned_in_place_cases(degrees, (mesh,))
     size = default_detail_size(case.vertices, case.triangles)
@@ -100,6 +100,23 @@ def test_a_keyframed_turn_in_place_moves_the_mesh_as_smoothly_as_the_handle():
     moves = largest_moves(case.vertices, [deformer.deform(case.path(k / 30)) for k in range(31)])
     assert max(moves) <= 0.02
     assert max(moves) <= 2 * np.median(moves)
+
+
+@pytest.mark.parametrize("mesh", ["bunny", "cheburashka"])
+def test_a_small_meshs_keyframed_turn_in_place_moves_as_smoothly_as_libigls_arap(mesh):
+    """Below the coarse path, every pose picks one of two starts (``arap.RivalStarts``). Picked by
+    folds first, one triangle folding at a single pose of thirty swapped in the other start's swung
+    body there: the bunny jumped 36% of its diagonal, the cheburashka 15% (libigl's ARAP 1.2% and
+    1.5%). Weighed against the energy, the fold no longer wins: no step moves a vertex more than 2%
+    of the diagonal, nor more than 1.25 times ARAP's largest step."""
+    (case,) = turned_in_place_cases(150, (mesh,))
+    deformer = bound(case)
+    assert deformer._rigid_system("rest").coarse is None
+    poses = [case.transforms(k / 30) for k in range(31)]
+    ours = largest_moves(case.vertices, [deformer.deform(pose) for pose in poses])
+    reference = largest_moves(case.vertices, igl_arap_poses(case, poses))
+    assert max(ours) <= 0.02
+    assert max(ours) <= 1.25 * max(reference)
 
 
 def test_a_drag_of_a_turn_in_place_on_the_coarse_path_shows_what_the_full_result_keeps():
