@@ -52,10 +52,9 @@ FIRST_POWER_STEPS = 24
 POWER_STEPS = 3
 
 #: In ``RivalStarts``, a start with one folded triangle more wins if its energy is this many times
-#: lower (and ``RestFallback`` keeps the steps from the rest only where they spare folds at no more
-#: than that cost). Along the benchmark's drags the starts from rest that fold twists are lower by
-#: at most 1.6 times over all their extra folds (the bumpy tube twisted 180 degrees: 16 folds more,
-#: 1.6 times lower), and the bunny's turn in place's rest start, one fold more, 2.3 times lower.
+#: lower. Along the benchmark's drags the starts from rest that fold twists are lower by at most 1.6
+#: times over all their extra folds (the bumpy tube twisted 180 degrees: 16 folds more, 1.6 times
+#: lower), and the bunny's turn in place's rest start, one fold more, 2.3 times lower.
 ENERGY_PER_FOLD = 1.4
 
 
@@ -388,10 +387,8 @@ class RivalStarts:
 class RestFallback:
     """The ``RigidIterate`` of a large mesh's full problem, started from the coarse problem's
     rotations, whose ``last_step``-th step also checks its result: where it folds triangles the rest
-    does not, ``steps_from_rest`` steps from the rest follow, and they are kept if they fold fewer
-    triangles, unless their energy is higher by more than ``ENERGY_PER_FOLD`` a fold spared
-    (``RivalStarts``' score; a non-finite result is never kept); later steps and retargets go on
-    from the one kept.
+    does not, ``steps_from_rest`` steps from the rest follow, and the result of fewer folds is kept
+    (a non-finite one never is); later steps and retargets go on from the one kept.
 
     The coarse problem's clusters settle in a few steps, and behind a far turn in place they can
     fold where steps from the rest do not: libigl's fertility subdivided to 68k vertices, one end
@@ -428,8 +425,7 @@ class RestFallback:
         from_rest = RigidIterate(self.system, self.system.rest_free, self._fixed_t)
         for _ in range(self._steps_from_rest):
             from_rest.step()
-        # fewer folds, and not bought with an energy more than ENERGY_PER_FOLD times higher a fold
-        if folds_unless_lost(from_rest) < folds and _start_score(from_rest) < _start_score(self._iterate):
+        if folds_unless_lost(from_rest) < folds:
             self._kept = from_rest
 
     def folds(self):
