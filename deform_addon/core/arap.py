@@ -52,9 +52,10 @@ FIRST_POWER_STEPS = 24
 POWER_STEPS = 3
 
 #: In ``RivalStarts``, a start with one folded triangle more wins if its energy is this many times
-#: lower. Along the benchmark's drags the starts from rest that fold twists are lower by at most 1.6
-#: times over all their extra folds (the bumpy tube twisted 180 degrees: 16 folds more, 1.6 times
-#: lower), and the bunny's turn in place's rest start, one fold more, 2.3 times lower.
+#: lower. Along the benchmark's drags, a start from the rest that folds a bend or a twist more is at
+#: most 1.11 times lower in energy per extra fold (the bumpy tube bent 150 degrees: 2 folds more,
+#: 1.23 times lower), and one that folds a turn in place once more at least 1.9 times lower (the
+#: cheburashka's; the bunny's 2.3).
 ENERGY_PER_FOLD = 1.4
 
 
