@@ -290,6 +290,7 @@ class Deformer:
                 rigid_build.wait()
             raise
         self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
+        self._coarse_weights = {}  # the same keys -> its clusters' weights (``_clusters_weights``)
         #: ``(k,)`` int: the handles with no vertex (the warning ``handles_without_vertex_warning`` gives).
         self.empty_handles = empty
         if rigid_build is not None:
@@ -619,7 +620,7 @@ class Deformer:
         coarse = CoarseIterate(
             system.coarse,
             fixed_t[:, system.fixed_used],
-            self._spread_rotations(transforms, handles, system.coarse.cluster_weights(self._phi_t[3::4])),
+            self._spread_rotations(transforms, handles, self._clusters_weights(surface)),
             handles,
         )
         for _ in range(COARSE_STEPS):
@@ -642,6 +643,15 @@ class Deformer:
         """Return how many steps of the full problem a rigid move of ``surface`` takes."""
         coarse = self._rigid_system(surface).coarse is not None
         return min(FINE_STEPS, self.rigid_iterations) if coarse else self.rigid_iterations
+
+    def _clusters_weights(self, surface):
+        """Return ``(H, k)``: the basis's weights averaged over each cluster of the coarse problem of
+        ``surface`` (``coarse.CoarseRigid.cluster_weights``), computed once a binding: the weights
+        (rows 4h + 3 of the basis) change neither between moves nor when B's offset comes in later."""
+        if surface not in self._coarse_weights:
+            coarse = self._rigid_system(surface).coarse
+            self._coarse_weights[surface] = coarse.cluster_weights(self._phi_t[3::4])
+        return self._coarse_weights[surface]
 
     def _handle_rotations(self, transforms):
         """Return the ``(4, H)`` quaternions of the handles' own rotations (on one hemisphere)."""
@@ -875,7 +885,7 @@ class RigidSteps:
                 if self._coarse is None:
                     self._blended = deformer._blended_rotations(self.transforms)
                 else:
-                    self._cluster_weights = self._iterate.system.coarse.cluster_weights(deformer._phi_t[3::4])
+                    self._cluster_weights = deformer._clusters_weights("rest")
                     self._blended = deformer._spread_rotations(
                         self.transforms, deformer._handle_rotations(self.transforms), self._cluster_weights
                     )
