@@ -41,10 +41,11 @@ from .basis import handle_basis, stacked_transforms
 from .bilaplacian import mesh_operators, restrict
 from .coarse import CLUSTERS, CoarseIterate
 from .details import Details
-from .parallel import Beside
+from .parallel import VERTICES_PER_THREAD, Beside
 from .rotations import blend_quaternions, blended_rotations, quaternion, quaternion_product, twist_about
 from .smooth_rest import carry_offset, detail_pull, smooth_rest_free
 from .solver import BACKENDS, SparseCholesky, lower_triangle
+from .split_solve import split_factor
 from .topology import degenerate_faces, directed_edges, face_shape, vertex_components
 from .validation import check_handle_ids, check_measurable, check_mesh, check_out, check_transforms
 
@@ -89,6 +90,12 @@ LOCK_FREE_SOLVES_ABOVE = 400_000
 #: to 2.0 s). Where cvxopt's solves hold the lock (its Windows wheel), its own solve, a column at a
 #: time, would hold it longer than cholespy's: the rigid steps have cholespy's factor there.
 REFACTOR_ABOVE = 0
+
+#: From this many free vertices on, the rigid steps' factor solves on two cores (``split_solve``: 1.6
+#: to 1.8 times as fast as CHOLMOD's solve at 128k to a million unknowns, on grids and sculpts alike;
+#: taking the factor over costs about a second at a million). Below, each core would get fewer than
+#: ``parallel.VERTICES_PER_THREAD`` rows.
+SPLIT_SOLVES_ABOVE = 2 * VERTICES_PER_THREAD
 
 #: From this many free vertices on, a rigid move first settles the rotations on a coarse problem of
 #: ``coarse.CLUSTERS`` clusters (``COARSE_STEPS`` steps there), then takes ``FINE_STEPS`` steps of the
@@ -720,7 +727,10 @@ class Deformer:
             backend = None
         else:
             backend = "superlu" if matrix.shape[0] >= LOCK_FREE_SOLVES_ABOVE else SOLVE_HEAVY_BACKEND
-        return _factor_with_fallback(matrix, self.warnings if warnings is None else warnings, backend=backend)
+        factor = _factor_with_fallback(matrix, self.warnings if warnings is None else warnings, backend=backend)
+        if matrix.shape[0] < SPLIT_SOLVES_ABOVE:
+            return factor
+        return split_factor(factor) or factor
 
     def rigid_steps(self, transforms):
         """Return a ``RigidSteps``: the Rigid result for ``(H, 4, 4)`` transforms, a step at a time."""

@@ -45,6 +45,19 @@ class RigidKernels(NamedTuple):
     folds: Callable
 
 
+class SplitSolveKernels(NamedTuple):
+    """The compiled loops of a factor's triangular solves split over subtrees (``split_solve``): the
+    elimination tree, where each column's rows leave its subtree, the solves and the permutation."""
+
+    tree: Callable
+    split_points: Callable
+    forward: Callable
+    top: Callable
+    backward: Callable
+    gather: Callable
+    scatter: Callable
+
+
 _compiled = []  # [the kernels by name] once built, [{}] where numba cannot be used
 _building = threading.Lock()
 _warming = []  # the one warm-up thread, once started
@@ -75,6 +88,14 @@ def rigid_fit():
     if not kernels:
         return None
     return RigidKernels(*(kernels[name] for name in RigidKernels._fields))
+
+
+def split_solves():
+    """Return the ``SplitSolveKernels``, or None where numba cannot be used."""
+    kernels = _kernels()
+    if not kernels:
+        return None
+    return SplitSolveKernels(*(kernels[f"split {name}"] for name in SplitSolveKernels._fields))
 
 
 def describe():
@@ -117,9 +138,9 @@ def _build():
             function.__qualname__ = f"{function.__name__}_{zlib.crc32(__name__.encode()):08x}"
             return numba.njit(nogil=True, cache=True)(function)
 
-        global _face_normals, _unit_normal, _rotation_matrix  # compiled before the kernels that call them are
+        global _face_normals, _unit_normal, _rotation_matrix, _backward_column  # compiled before their callers
         _face_normals, _unit_normal = jit(_face_normals_loop), jit(_unit_normal_sum)
-        _rotation_matrix = jit(_rotation_matrix_of)
+        _rotation_matrix, _backward_column = jit(_rotation_matrix_of), jit(_backward_column_of)
         compiled = {
             "decode": jit(_decode_block),
             "normals": jit(_normals_block),
@@ -131,9 +152,17 @@ def _build():
             "rotations": jit(_rotation_matrices_range),
             "times_three": jit(_csr_times_three),
             "folds": jit(_folded_count),
+            "split tree": jit(_elimination_tree),
+            "split split_points": jit(_split_points),
+            "split forward": jit(_forward_ranges),
+            "split top": jit(_top_solve),
+            "split backward": jit(_backward_ranges),
+            "split gather": jit(_gather_rows),
+            "split scatter": jit(_scatter_rows),
         }
         _try_decode(compiled["decode"])
         _try_rigid_fit(RigidKernels(*(compiled[name] for name in RigidKernels._fields)))
+        _try_split_solve(SplitSolveKernels(*(compiled[f"split {name}"] for name in SplitSolveKernels._fields)))
         return compiled
     except Exception as error:  # numba built for another numpy, or unable to compile here
         warnings.warn(f"Detail Deform runs its loops in numpy: numba could not be used ({error}).", stacklevel=2)
@@ -190,6 +219,33 @@ def _try_rigid_fit(rigid):
     corners_64 = [np.array([k], dtype=np.int64) for k in range(3)]  # a mesh's triangles, as the rigid steps hold them
     if rigid.folds(positions, *corners_64, np.zeros((1, 3)), np.zeros((3, 3))) != 0:
         raise ArithmeticError("the fold count found a fold in a single triangle")
+
+
+def _try_split_solve(split):
+    """Solve a 3 by 3 system through the split solve's loops (one subtree, then the top); raise if wrong."""
+    start, row = np.array([0, 2, 4, 5], dtype=np.int64), np.array([0, 2, 1, 2, 2], dtype=np.int64)
+    value = np.array([2.0, -0.5, 2.0, -0.5, 1.5])  # L of a tree: 0 and 1 under 2
+    parent, work, first = (np.zeros(3, dtype=np.int64) for _ in range(3))
+    if not split.tree(start, row, parent, work, first) or parent.tolist() != [2, 2, -1]:
+        raise ArithmeticError("the elimination tree of a three-column factor came out wrong")
+    first_of, stop_of = np.array([0, 1], dtype=np.int64), np.array([1, 2], dtype=np.int64)
+    points = np.zeros(3, dtype=np.int64)
+    split.split_points(start, row, first_of, stop_of, points)
+    top, top_index = np.array([2], dtype=np.int64), np.array([-1, -1, 0], dtype=np.int64)
+    right = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 2.0], [1.0, 1.0, 0.0]])  # three columns, as the loops take
+    y, spills = np.zeros((3, 3)), (np.zeros((1, 3)), np.zeros((1, 3)))
+    out = np.zeros((3, 3)).T  # by column, as the solves give it
+    split.gather(right, np.arange(3, dtype=np.int64), 0, 3, y)
+    split.forward(start, row, value, points, top_index, first_of[:1], stop_of[:1], y, spills[0])
+    split.forward(start, row, value, points, top_index, first_of[1:], stop_of[1:], y, spills[1])
+    split.top(start, row, value, top, *spills, y)
+    split.backward(start, row, value, first_of, stop_of, y)
+    split.scatter(y, np.arange(3, dtype=np.int64), 0, 3, out)
+    lower = np.zeros((3, 3))
+    for j in range(3):
+        lower[row[start[j] : start[j + 1]], j] = value[start[j] : start[j + 1]]
+    if not np.allclose(lower @ lower.T @ out, right, rtol=1e-12, atol=1e-12):
+        raise ArithmeticError("the split solve did not solve a three-column system")
 
 
 def _fit_rotations_range(positions_t, ring_start, ring_vertex, covariance_terms, normal_term, normals, start, steps,
@@ -512,7 +568,126 @@ def _normals_block(positions_t, corner_a, corner_b, corner_c, face_start, faces,
         )
 
 
+def _elimination_tree(start, row, parent, work, first):
+    """Fill the elimination tree of a Cholesky factor L (CSC, ``(n + 1,)`` start and ``(nnz,)`` row):
+    each column's parent (its first row below the diagonal; -1 at a root), the entries of the subtree
+    under it (its own included) and its first descendant, all ``(n,)`` int64. Return False where the
+    columns are not as CHOLMOD lays them out (rows sorted, the diagonal first, the tree postordered:
+    every subtree the columns ``first[j]..j``), True otherwise."""
+    n = len(start) - 1
+    for j in range(n):
+        a, b = start[j], start[j + 1]
+        if b == a or row[a] != j:
+            return False
+        for p in range(a + 1, b):
+            if row[p] <= row[p - 1]:
+                return False
+        parent[j] = row[a + 1] if b > a + 1 else -1
+        work[j] = b - a
+        first[j] = j
+    below = np.ones(n, dtype=np.int64)  # the columns of each subtree
+    for j in range(n):  # a parent comes after its children
+        p = parent[j]
+        if p >= 0:
+            work[p] += work[j]
+            below[p] += below[j]
+            first[p] = min(first[p], first[j])
+    for j in range(n):
+        if below[j] != j - first[j] + 1:
+            return False
+    return True
+
+
+def _split_points(start, row, range_first, range_stop, split):
+    """For each column of the subtrees ``range_first[r]..range_stop[r] - 1`` (the last one its root),
+    write into ``(n,)`` split where its entries leave the subtree (rows past the root: the columns
+    solved after the subtrees)."""
+    for r in range(len(range_first)):
+        root = range_stop[r] - 1
+        for j in range(range_first[r], range_stop[r]):
+            p = start[j] + 1
+            while p < start[j + 1] and row[p] <= root:
+                p += 1
+            split[j] = p
+
+
+def _forward_ranges(start, row, value, split, top_index, range_first, range_stop, y, spill):
+    """Solve ``L y = y`` over the columns of the given subtrees (in place in ``(n, 3)`` y); what they
+    take from the rows past their subtrees goes into ``(t, 3)`` spill instead, at ``top_index[row]``,
+    so that two threads' subtrees never write the same row."""
+    for r in range(len(range_first)):
+        for j in range(range_first[r], range_stop[r]):
+            d = value[start[j]]
+            a, b, c = y[j, 0] / d, y[j, 1] / d, y[j, 2] / d
+            y[j, 0], y[j, 1], y[j, 2] = a, b, c
+            for p in range(start[j] + 1, split[j]):
+                i, entry = row[p], value[p]
+                y[i, 0] -= entry * a
+                y[i, 1] -= entry * b
+                y[i, 2] -= entry * c
+            for p in range(split[j], start[j + 1]):
+                i, entry = top_index[row[p]], value[p]
+                spill[i, 0] -= entry * a
+                spill[i, 1] -= entry * b
+                spill[i, 2] -= entry * c
+
+
+def _top_solve(start, row, value, top, spill_a, spill_b, y):
+    """Add the two ``(t, 3)`` spills into the top columns' rows of ``(n, 3)`` y, then solve ``L y = y``
+    and ``L^T y = y`` over the ``(t,)`` top columns (ascending: the ancestors of every subtree)."""
+    for t in range(len(top)):
+        for c in range(3):
+            y[top[t], c] += spill_a[t, c] + spill_b[t, c]
+    for t in range(len(top)):
+        j = top[t]
+        d = value[start[j]]
+        a, b, c = y[j, 0] / d, y[j, 1] / d, y[j, 2] / d
+        y[j, 0], y[j, 1], y[j, 2] = a, b, c
+        for p in range(start[j] + 1, start[j + 1]):
+            i, entry = row[p], value[p]
+            y[i, 0] -= entry * a
+            y[i, 1] -= entry * b
+            y[i, 2] -= entry * c
+    for t in range(len(top) - 1, -1, -1):
+        _backward_column(start, row, value, top[t], y)
+
+
+def _backward_ranges(start, row, value, range_first, range_stop, y):
+    """Solve ``L^T y = y`` over the columns of the given subtrees, last first (in place in ``(n, 3)`` y;
+    the rows past them are solved already)."""
+    for r in range(len(range_first) - 1, -1, -1):
+        for j in range(range_stop[r] - 1, range_first[r] - 1, -1):
+            _backward_column(start, row, value, j, y)
+
+
+def _backward_column_of(start, row, value, j, y):
+    """Solve row j of ``L^T y = y`` (``(n, 3)`` y) from the rows below it."""
+    a, b, c = y[j, 0], y[j, 1], y[j, 2]
+    for p in range(start[j] + 1, start[j + 1]):
+        i, entry = row[p], value[p]
+        a -= entry * y[i, 0]
+        b -= entry * y[i, 1]
+        c -= entry * y[i, 2]
+    d = value[start[j]]
+    y[j, 0], y[j, 1], y[j, 2] = a / d, b / d, c / d
+
+
+def _gather_rows(source, order, first, stop, out):
+    """Write ``source[order[i]]`` into ``out[i]`` for i in ``first..stop - 1`` (``(n, k)`` arrays)."""
+    for i in range(first, stop):
+        for c in range(source.shape[1]):
+            out[i, c] = source[order[i], c]
+
+
+def _scatter_rows(source, order, first, stop, out):
+    """Write ``source[i]`` into ``out[order[i]]`` for i in ``first..stop - 1`` (``(n, k)`` arrays)."""
+    for i in range(first, stop):
+        for c in range(source.shape[1]):
+            out[order[i], c] = source[i, c]
+
+
 # What the kernels call: these plain functions, until ``_build`` puts their compiled versions here.
 _face_normals = _face_normals_loop
 _unit_normal = _unit_normal_sum
 _rotation_matrix = _rotation_matrix_of
+_backward_column = _backward_column_of

@@ -32,6 +32,9 @@ except ImportError:  # pragma: no cover - where the cvxopt wheel is missing
 #: CHOLMOD's codes: solve A x = b; real entries; double precision; 64-bit indices; the lower triangle.
 _SOLVE_A, _REAL, _DOUBLE, _LONG, _LOWER = 0, 1, 0, 2, -1
 
+#: CHOLMOD's code of the system ``x = P b``: the factor's fill-reducing permutation applied.
+_SOLVE_P = 7
+
 #: Bytes set aside for a ``cholmod_common`` (its size differs between CHOLMOD versions; all are smaller).
 _COMMON_BYTES = 1 << 16
 
@@ -104,6 +107,7 @@ def _load_library():
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
             factorize, analyze = library.cholmod_l_factorize, library.cholmod_l_analyze
             free_factor = library.cholmod_l_free_factor
+            to_sparse, free_sparse = library.cholmod_l_factor_to_sparse, library.cholmod_l_free_sparse
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
@@ -115,6 +119,9 @@ def _load_library():
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
+        to_sparse.argtypes, to_sparse.restype = [ctypes.c_void_p, ctypes.c_void_p], ctypes.POINTER(_Sparse)
+        free_sparse.argtypes = [ctypes.POINTER(ctypes.POINTER(_Sparse)), ctypes.c_void_p]
+        free_sparse.restype = ctypes.c_int
         return library
     return None
 
@@ -170,15 +177,15 @@ _set_pointer = ctypes.pythonapi.PyCapsule_SetPointer
 _set_pointer.argtypes, _set_pointer.restype = [ctypes.py_object, ctypes.c_void_p], ctypes.c_int
 
 
-def _solve_with(library, factor, right_sides):
+def _solve_with(library, factor, right_sides, system=_SOLVE_A):
     """Return ``(n, k)`` X (in Fortran order) for the ``(n, k)`` float64 right sides, or None if CHOLMOD
-    gave no result."""
+    gave no result. system: CHOLMOD's code of what to solve (``A x = b`` by default)."""
     b = np.asfortranarray(right_sides, dtype=np.float64)
     rows, columns = b.shape
     pointer = _factor_pointer(factor)
     dense = _Dense(rows, columns, rows * columns, rows, b.ctypes.data, None, _REAL, _DOUBLE)
     common = _common(library)
-    solution = library.cholmod_l_solve(_SOLVE_A, pointer, ctypes.byref(dense), common)
+    solution = library.cholmod_l_solve(system, pointer, ctypes.byref(dense), common)
     if not solution:
         return None
     try:
@@ -350,3 +357,49 @@ def solve(factor, right_sides):
     if not available():
         return None
     return _solve_with(_state["library"], factor, right_sides)
+
+
+class LowerFactor:
+    """CHOLMOD's factor L of ``P A P^T = L L^T`` as a CSC matrix that CHOLMOD holds (``take_lower_factor``).
+
+    order: ``(n,)`` int64, the permutation (row i of ``P b`` is ``b[order[i]]``); start ``(n + 1,)``,
+    row ``(nnz,)`` int64 and value ``(nnz,)`` float64: L by column, each column's rows sorted with its
+    diagonal first. The arrays view CHOLMOD's memory, freed with this object.
+    """
+
+    def __init__(self, library, sparse, order):
+        self._library, self._sparse = library, sparse
+        matrix = sparse.contents
+        size = matrix.ncol
+        self.order = order
+        self.start = np.ctypeslib.as_array(ctypes.cast(matrix.p, ctypes.POINTER(ctypes.c_int64)), shape=(size + 1,))
+        count = int(self.start[-1])
+        self.row = np.ctypeslib.as_array(ctypes.cast(matrix.i, ctypes.POINTER(ctypes.c_int64)), shape=(count,))
+        self.value = np.ctypeslib.as_array(ctypes.cast(matrix.x, ctypes.POINTER(ctypes.c_double)), shape=(count,))
+
+    def __del__(self):
+        try:
+            self._library.cholmod_l_free_sparse(ctypes.byref(self._sparse), _common(self._library))
+        except Exception:  # pragma: no cover - at interpreter exit ctypes may be gone; the process frees it
+            pass
+
+
+def take_lower_factor(factor):
+    """Return a ``LowerFactor`` holding the numeric factor of a cvxopt CHOLMOD ``factor``, or None where
+    this path is not ``available`` or CHOLMOD ran out of memory.
+
+    The factor's values move into it (``cholmod_l_factor_to_sparse``, a supernodal factor laid out by
+    column, with the interpreter lock released): the cvxopt object is left a symbolic factor that
+    cannot solve.
+    """
+    if not available():
+        return None
+    library = _state["library"]
+    size = ctypes.c_size_t.from_address(_factor_pointer(factor)).value
+    order = _solve_with(library, factor, np.arange(size, dtype=np.float64)[:, None], _SOLVE_P)
+    if order is None:
+        return None
+    sparse = library.cholmod_l_factor_to_sparse(_factor_pointer(factor), _common(library))
+    if not sparse:
+        return None
+    return LowerFactor(library, sparse, order[:, 0].astype(np.int64))
