@@ -12,12 +12,15 @@ three loops over the vertices, ``_normals_block``, ``_fit_rotations_range`` and
 terms on the rings in ``_ring_terms`` (the numpy code's sums in the same order: the same terms to
 the last bit, in a third of the time at a million vertices) and the coarse problem's Galerkin
 products in ``_sandwich`` (scipy's sums, without the mesh-sized middle product). The decode and
-``_normals_block`` share the normals' two loops (``_face_normals``, ``_unit_normal``). Every kernel
-releases the interpreter lock, so pieces of a pass run on the worker threads side by side.
+``_normals_block`` share the normals' two loops (``_face_normals``, ``_unit_normal``). The split
+solve's loops (``split_solve``: a factor's triangular solves over subtrees of its elimination tree)
+have no numpy twin: without numba the factor stays CHOLMOD's. Every kernel releases the interpreter
+lock, so pieces of a pass run on the worker threads side by side.
 
 numba is imported on first use, and the compiled code is cached on disk next to this file (the first
 use on a machine compiles it). Without numba, or with the environment variable
-``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()`` and ``rigid_fit()`` return None and the numpy code runs.
+``DETAIL_DEFORM_NO_NUMBA`` set, ``decoder()``, ``rigid_fit()`` and ``split_solves()`` return None and
+the numpy code runs.
 """
 
 import os
