@@ -72,8 +72,9 @@ class RigidRefinement:
     the ``factor`` of another refinement of the same mesh and vertices (only the rest shape differs);
     smoothness: l in [0, 1), the weight of Smooth ARAP's term (see ``_smooth_system``; in the coarse
     problem alone where there is one), with mass: ``(n_s,)`` the Voronoi mass of the rest mesh S
-    (needed where l > 0); coarse: None, or ``(fixed_handle (n_c,) int, H, clusters)`` to build a
-    coarse problem (``coarse.CoarseRigid``) that settles the rotations first.
+    (needed where l > 0); coarse: None, or ``(fixed_handle (n_c,) int, H, clusters, energy)`` to
+    build a coarse problem (``coarse.CoarseRigid``) that settles the rotations first, energy None or
+    the bind's ``(n_s, n_s)`` energy, whose handle weights it then solves (its ``energy_weights``).
     Only the fixed vertices that share a triangle with a free one, or with one of those, enter the
     steps (``fixed_used`` says which), and only the triangles all of whose corners enter: so every
     rotation a free vertex's right side reads is fitted to all the triangles around its vertex.
@@ -131,8 +132,11 @@ class RigidRefinement:
         #: The coarse problem (``coarse.CoarseRigid``) or None.
         self.coarse = None
         if coarse is not None:
-            fixed_handle, n_handles, clusters = coarse
+            fixed_handle, n_handles, clusters, weights_energy = coarse
             coarse_system = stiffness if smooth_system is None else smooth_system
+            if weights_energy is not None:
+                used_fixed = fixed[self.fixed_used]
+                weights_energy = (restrict(weights_energy, free, free), restrict(weights_energy, free, used_fixed))
             self.coarse = CoarseRigid(
                 restrict(coarse_system, free_at, free_at),
                 restrict(coarse_system, free_at, fixed_at).tocsr(),
@@ -143,6 +147,7 @@ class RigidRefinement:
                 np.asarray(fixed_handle)[self.fixed_used],
                 n_handles,
                 clusters,
+                weights_energy,
             )
         self._energy.smooth_terms = None  # taken into the right terms above
         self._pieces = piece_bounds(n, most=2)  # of the fit (all vertices used)

@@ -15,13 +15,15 @@ The full problem then starts from the clusters' rotations, blended to every vert
 weights: its first step is one solve with them, and a step or two more fit each vertex's own rotation.
 """
 
+from functools import partial
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import kernels, nogil_solve
-from .parallel import in_pieces, piece_bounds
+from .parallel import Beside, in_pieces, piece_bounds
 from .rotations import fit_quaternions, quaternion_product, rotation_matrices
 from .solver import BACKENDS, SparseCholesky
 
@@ -30,6 +32,9 @@ CLUSTERS = 600
 
 #: Power iterations of a cluster's rotation fit, from the last step's.
 POWER_STEPS = 4
+
+#: The ridge added to a reduced system's diagonal, relative to its mean (see ``CoarseRigid``).
+RIDGE = 1e-9
 
 #: A cluster under this fraction of the mean size is merged into its neighbour (it would fit a
 #: rotation to too few edges).
@@ -45,7 +50,12 @@ class CoarseRigid:
     covariance_terms, right_terms: the refinement's ``_SpokesAndRims`` arrays over the ``n_f + n_u``
     used vertices (free first), with the right terms of the projected energy; rest_t:
     ``(3, n_f + n_u)`` their rest positions; fixed_handle: ``(n_u,)`` int, the handle of each fixed
-    vertex used; n_handles: H; clusters: about how many clusters to make.
+    vertex used; n_handles: H; clusters: about how many clusters to make; weights_energy: None, or
+    ``(A_ff (n_f, n_f), A_fu (n_f, n_u))``, the bind's energy over those vertices: ``energy_weights``
+    is then ``(H, k)``, each handle's weight (1 at its vertices, 0 at the other handles') minimising
+    that energy on the subspace, averaged over each cluster (else None). A bind that leaves its basis
+    for later weighs the clusters' start with these instead of the basis's weights
+    (``cluster_weights``): a smooth function the subspace holds closely.
     """
 
     def __init__(
@@ -59,6 +69,7 @@ class CoarseRigid:
         fixed_handle,
         n_handles,
         clusters=CLUSTERS,
+        weights_energy=None,
     ):
         n_free = system_ff.shape[0]
         n_used = rest_t.shape[1]
@@ -84,11 +95,14 @@ class CoarseRigid:
             (self.weights.data, pair_of_weight, self.weights.indptr), shape=(n_free, self._near.nnz)
         )
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
+        weighing = None
+        if weights_energy is not None:  # beside the rest of the build (its products release the lock)
+            weighing = Beside(partial(_energy_weights, subspace, *weights_energy, fixed_handle, n_handles, members))
 
         reduced = _sandwich(subspace, system_ff.tocsr(), subspace).tocsc()  # U^T S U
         # Clusters that are flat leave the affine map's normal column without energy: a small ridge
         # keeps the reduced system definite without moving what the positions see.
-        reduced = reduced + 1e-9 * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
+        reduced = reduced + RIDGE * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
         # cvxopt's factor and solves release the interpreter lock where nogil_solve reaches them
         # (cholespy's factor held it 115 ms at 160k vertices, in a bind beside Blender; cvxopt's took
         # 23 ms); elsewhere cvxopt solves column by column, and cholespy's few columns cost far less.
@@ -125,6 +139,8 @@ class CoarseRigid:
         self._near_entry = np.full(n_free, -1, dtype=np.int64)  # each free vertex's near-handle term, or -1
         self._near_entry[self._near_handle[0]] = np.arange(len(self._near_handle[0]))
         self._pieces = piece_bounds(n_free, most=2)
+        #: ``(H, k)`` the handles' weights of ``weights_energy`` by cluster, or None without it.
+        self.energy_weights = None if weighing is None else weighing.result()
 
     def cluster_weights(self, vertex_weights):
         """Return ``(H, k)``: ``(H, n_f)`` weights of the free vertices averaged over each cluster."""
@@ -211,6 +227,22 @@ class CoarseIterate:
         stacked = _times(self._coarse._covariance_free, self._positions) + self._fixed_covariance
         covariance = np.ascontiguousarray(stacked.reshape(3, k, 3).transpose(0, 2, 1))
         return fit_quaternions(covariance, self.quaternions, POWER_STEPS)
+
+
+def _energy_weights(subspace, energy_ff, energy_fu, fixed_handle, n_handles, members):
+    """Return ``(H, k)``: each handle's weight minimising the energy ``w^T A w`` on the subspace
+    ``w_f = U q`` (``(n_f, 4k)`` U) with w 1 at the handle's fixed vertices and 0 at the others',
+    ``(U^T A_ff U) q = -U^T A_fu e_h``, averaged over the ``(n_f, k)`` members of each cluster.
+
+    energy_ff, energy_fu: ``(n_f, n_f)``, ``(n_f, n_u)`` sparse; fixed_handle: ``(n_u,)`` int."""
+    reduced = _sandwich(subspace, energy_ff.tocsr(), subspace).tocsc()
+    reduced = reduced + RIDGE * float(reduced.diagonal().mean()) * sp.identity(reduced.shape[0], format="csc")
+    n_used = energy_fu.shape[1]
+    handles = sp.csr_matrix((np.ones(n_used), (np.arange(n_used), fixed_handle)), shape=(n_used, n_handles))
+    right = -(subspace.T @ (energy_fu @ handles)).toarray()  # (4k, H)
+    weights = subspace @ SparseCholesky(reduced).solve(right)  # (n_f, H)
+    counts = np.asarray(members.sum(axis=0)).ravel()
+    return np.ascontiguousarray((members.T @ weights).T / counts)
 
 
 def _sandwich(left, middle, right):

@@ -18,13 +18,14 @@ Two options go past the course, both off by default (then the method is the cour
   instead of shearing or pinching it, and a grabbed handle stretches its surroundings instead of
   folding them.
   The smooth deformed stage B' is the same refinement of B.
-  A large mesh's Rigid result needs neither B nor its details, so a Rigid bind of
-  ``STAGES_LATER_ABOVE`` free vertices or more returns once the rigid system is built, having
-  factored ``A_ff`` once (for the basis), and leaves B, the details and the basis with B's offset
-  for later: computed beside (``Deformer.prepare_stages``, which the add-on starts after a bind once
-  Blender's event loop runs again) or when first needed (the Linear result and the stages B and B'
-  wait for them). A Linear bind, and a Rigid bind of a smaller mesh (below ``COARSE_ABOVE`` its
-  drags start from the basis with B's offset), computes them before it returns.
+  A large mesh's Rigid result needs neither B nor its details nor the basis (from
+  ``STAGES_LATER_ABOVE`` free vertices on its clusters are weighed by the same energy solved on the
+  coarse problem), so a Rigid bind of that size returns once the rigid system is built, having
+  factored no bi-Laplacian, and leaves the basis, B and the details for later: computed beside
+  (``Deformer.prepare_stages``, which the add-on starts after a bind once Blender's event loop runs
+  again) or when first needed (the Linear result and the stages B and B' wait for them). A Linear
+  bind, and a Rigid bind of a smaller mesh (below ``COARSE_ABOVE`` its drags start from the basis
+  with B's offset), computes them before it returns.
 """
 
 import threading
@@ -114,10 +115,12 @@ DRAG_COARSE_STEPS = 6
 #: and the coarse result stands.
 FALLBACK_BELOW = 100_000
 
-#: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves B and the details for
-#: later (``Deformer._build_stages``): at a million vertices that is a third of the bind (the
-#: bi-Laplacian factored once instead of twice), at 160k about a second, which is not worth a job
-#: running beside the first moves after the bind.
+#: From this many free vertices on (and ``COARSE_ABOVE``), a Rigid bind leaves the basis, B and the
+#: details for later (``Deformer._build_stages``), and the clusters of the coarse problem start from
+#: weights solved there (``coarse.CoarseRigid.energy_weights``), whatever the bind's rotations: at a
+#: million vertices the bind no longer factors the bi-Laplacian beside the rigid system (16.4 to 16.7
+#: s -> 14.1 to 14.7 s in the core, back to back, the result moving by 1.1e-7 of the diagonal); at
+#: 160k the stages take about a second, which is not worth a job running beside the first moves.
 STAGES_LATER_ABOVE = 300_000
 
 STAGES_OUT_OF_MEMORY = (
@@ -282,13 +285,22 @@ class Deformer:
             def rigid_factor(matrix):
                 return self._factor_rigid(matrix, None if handover is None else handover.take(), warnings)
 
+        # A large mesh's Rigid result needs no stages, nor the basis: its clusters are weighed on the
+        # coarse problem, whichever rotations it was bound with. A small one's drags need them
+        # (``RigidSteps.retarget``).
+        large = len(free) >= max(COARSE_ABOVE, STAGES_LATER_ABOVE)
+        later = bool(rigid) and large
+        if rigid:
             rigid_build = Beside(
-                partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings)
+                partial(self._build_rigid, "rest", free, constrained, ids, n_handles, rigid_factor, warnings, large)
             )
-        # A large mesh's Rigid result needs no stages; a small one's drags do (``RigidSteps.retarget``).
-        later = bool(rigid) and len(free) >= max(COARSE_ABOVE, STAGES_LATER_ABOVE)
         try:
-            phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull=not later)
+            if later:
+                phi_t = None
+                self.timings["factor"] = self.timings["basis"] = 0.0
+            else:
+                pull = self._pull(free)
+                phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, progress, handover, pull)
             self._finish_rebind(ids, n_handles, free, constrained, is_handle, warnings, phi_t, stages=not later)
         except BaseException:
             if handover is not None:
@@ -298,20 +310,24 @@ class Deformer:
             raise
         self._rigid = {}  # "rest" or "smooth" -> RigidRefinement, built on first use
         self._coarse_weights = {}  # the same keys -> its clusters' weights (``_clusters_weights``)
+        #: True where the clusters' weights come from the coarse problem (a mesh large enough that a
+        #: Rigid bind leaves the basis for later).
+        self._weights_on_coarse = large
         #: ``(k,)`` int: the handles with no vertex (the warning ``handles_without_vertex_warning`` gives).
         self.empty_handles = empty
         if rigid_build is not None:
             self._rigid["rest"] = rigid_build.result()
         if later:  # what the Rigid result does not need is left for later (see ``_build_stages``)
             with self._stages_lock:
-                self._stages_left = (free, constrained, phi_t, self._pull(free), warnings)
+                self._stages_left = (free, constrained, ids, n_handles, self._pull(free), warnings)
         if progress:
             progress(1.0)
         self.timings["bind"] = time.perf_counter() - started
 
-    def _bind_factor(self, free, constrained, ids, n_handles, warnings, progress, handover, pull=True):
-        """Factor ``A_ff`` (with the detail size's pull first, unless ``pull`` is False) and solve the
-        basis; return ``phi_t``, ``(4H, n_f)`` (with a pull, carrying the smooth rest's offset).
+    def _bind_factor(self, free, constrained, ids, n_handles, warnings, progress, handover, pull):
+        """Factor ``A_ff`` (with the detail size's ``(n_f,)`` pull first, unless it is None: ``_pull``)
+        and solve the basis; return ``phi_t``, ``(4H, n_f)`` (with a pull, carrying the smooth rest's
+        offset).
 
         The factor goes to ``handover`` (a ``_Handover``, or None where the rigid steps do not refactor
         it: ``_refactors_bind_factor``) when the basis is done with it, if it is cvxopt's; else it is
@@ -322,7 +338,6 @@ class Deformer:
             factor_started = time.perf_counter()
             free_c, constrained_c = self._compact[free], self._compact[constrained]
             coupling = restrict(self._energy, free_c, constrained_c)
-            pull = self._pull(free) if pull else None
             # With a detail size, A_ff + diag(pull) is factored first and A_ff after it, so that the
             # second factorisation's work space is not needed beside the basis (the bind's peak memory).
             factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
@@ -363,38 +378,27 @@ class Deformer:
         coupling: ``A_fc``; factor: of ``A_ff + diag(pull)`` (``smooth_rest.smooth_rest_free``)."""
         return smooth_rest_free(pull, self._rest[free], coupling, self._rest[constrained], factor)
 
-    def _build_stages(self, free, constrained, phi_t, pull, warnings):
-        """Compute what a Rigid bind leaves for later: B with the detail size's pull, the basis carrying
-        its offset, and the details; then take them in.
+    def _build_stages(self, free, constrained, ids, n_handles, pull, warnings):
+        """Compute what a Rigid bind leaves for later: the basis, B with the detail size's pull (the
+        basis carrying its offset) and the details, as a Linear bind does; then take them in.
 
-        A large mesh's Rigid result needs none of them (its steps keep S itself rigid, and start from
-        the basis's weights, which the offset leaves as they are): they serve the Linear rotations, the
-        stages B and B', and a drag's first preview. So a Rigid bind of ``STAGES_LATER_ABOVE`` free
-        vertices or more factors ``A_ff`` once, for the basis, instead of
-        twice, and this factors ``A_ff + diag(pull)`` after the bind has returned (``prepare_stages``:
-        beside, or ``wait_for_stages``: when first needed). free,
-        constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; phi_t: its ``(4H, n_f)`` course basis
-        (not changed: a copy carries the offset); pull: the detail size's ``(n_f,)`` pull at the bind
-        (``_pull``), or None; warnings: the bind's list.
+        A large mesh's Rigid result needs none of them: its steps keep S itself rigid, and its clusters
+        start from weights solved on the coarse problem (``coarse.CoarseRigid``'s ``energy_weights``).
+        They serve the Linear rotations, the stages B and B', and a drag's first preview. So a Rigid
+        bind of ``STAGES_LATER_ABOVE`` free vertices or more factors no bi-Laplacian, and this factors
+        it after the bind has returned (``prepare_stages``: beside, or ``wait_for_stages``: when first
+        needed). free, constrained: the bind's ``(n_f,)``, ``(n_c,)`` vertices; ids: its ``(n,)``
+        handle ids over n_handles; pull: the detail size's ``(n_f,)`` pull at the bind (``_pull``),
+        or None; warnings: the bind's list.
         """
         started = time.perf_counter()
-        if pull is not None:
-            free_c, constrained_c = self._compact[free], self._compact[constrained]
-            coupling = restrict(self._energy, free_c, constrained_c)
-            factor = _factor_with_fallback(self._system(free_c), warnings, lower=True, diagonal=pull)
-            try:
-                smooth_free_t = self._smooth_rest_free(pull, free, constrained, coupling, factor)
-            finally:
-                factor.release()
-            phi_t = phi_t.copy()
-            _carry_smooth_rest(phi_t, smooth_free_t)
-        self.timings["detail size"] = time.perf_counter() - started
+        phi_t = self._bind_factor(free, constrained, ids, n_handles, warnings, None, None, pull)
         smooth_t, details = self._smooth_rest_and_details(phi_t)
         # Taken in without a lock: what reads these waits for this job to end first (the Linear
         # result and B' check again under the lock, ``_lock_with_stages``); a Rigid move of a large
-        # mesh reads only the basis's weights (rows 4h + 3), which the offset does not change (its
-        # drags restart from the coarse problem's rotations: a small mesh's retargets shift by the
-        # basis with the offset, which is why its Rigid bind computes the stages at once).
+        # mesh reads none of them (its drags restart from the coarse problem's rotations: a small
+        # mesh's retargets shift by the basis with the offset, which is why its Rigid bind computes
+        # the stages at once).
         self._take_stages(smooth_t, details)
         self._phi_t = phi_t
         self.timings["stages"] = time.perf_counter() - started
@@ -654,10 +658,16 @@ class Deformer:
     def _clusters_weights(self, surface):
         """Return ``(H, k)``: the basis's weights averaged over each cluster of the coarse problem of
         ``surface`` (``coarse.CoarseRigid.cluster_weights``), computed once a binding: the weights
-        (rows 4h + 3 of the basis) change neither between moves nor when B's offset comes in later."""
+        (rows 4h + 3 of the basis) change neither between moves nor when B's offset comes in. From
+        ``STAGES_LATER_ABOVE`` free vertices on, where a Rigid bind leaves the basis for later, the
+        same energy's weights solved on the coarse problem (``coarse.CoarseRigid.energy_weights``),
+        whichever rotations the mesh was bound with."""
         if surface not in self._coarse_weights:
             coarse = self._rigid_system(surface).coarse
-            self._coarse_weights[surface] = coarse.cluster_weights(self._phi_t[3::4])
+            if self._weights_on_coarse:
+                self._coarse_weights[surface] = coarse.energy_weights
+            else:
+                self._coarse_weights[surface] = coarse.cluster_weights(self._phi_t[3::4])
         return self._coarse_weights[surface]
 
     def _handle_rotations(self, transforms):
@@ -745,17 +755,27 @@ class Deformer:
             shared = next(iter(self._rigid.values()), None)
             factor = shared.factor if shared is not None else self._factor_rigid
             self._rigid[surface] = self._build_rigid(
-                surface, self._free, self._constrained, self.handle_ids, self.n_handles, factor, self.warnings
+                surface,
+                self._free,
+                self._constrained,
+                self.handle_ids,
+                self.n_handles,
+                factor,
+                self.warnings,
+                self._weights_on_coarse,
             )
         return self._rigid[surface]
 
-    def _build_rigid(self, surface, free, constrained, handle_ids, n_handles, factor, warnings):
+    def _build_rigid(self, surface, free, constrained, handle_ids, n_handles, factor, warnings, weights_on_coarse):
         """Return a new ``RigidRefinement`` of ``surface`` for the free and constrained vertices
         ``(n_f,)``, ``(n_c,)`` of ``(n,)`` handle ids over H handles; factor: as for it (a callable
-        or a factor); warnings: the list a regularised factor tells."""
+        or a factor); warnings: the list a regularised factor tells; weights_on_coarse: True to solve
+        the handles' weights of the bind's energy on the coarse problem (``_clusters_weights``)."""
         started = time.perf_counter()
         shape_t = self._rest_t if surface == "rest" else self._smooth_rest_t
-        coarse = None if len(free) < COARSE_ABOVE else (handle_ids[constrained], n_handles, CLUSTERS)
+        coarse = None
+        if len(free) >= COARSE_ABOVE:
+            coarse = (handle_ids[constrained], n_handles, CLUSTERS, self._energy if weights_on_coarse else None)
         refinement = RigidRefinement(
             self._operators.cotangent,
             self._compact_faces,

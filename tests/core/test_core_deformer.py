@@ -262,6 +262,34 @@ def test_a_rigid_bind_computes_the_stages_beside_to_the_linear_binds_bits(detail
     np.testing.assert_array_equal(deformer.deform(transforms, rotations="linear"), linear.deform(transforms))
 
 
+@pytest.mark.parametrize("case_name", ["armadillo, hand turned 90", "armadillo, one end turned 150 in place"])
+def test_a_large_rigid_bind_weighs_its_clusters_without_factoring_the_bi_laplacian(monkeypatch, case_name):
+    """From ``STAGES_LATER_ABOVE`` free vertices on, a Rigid bind factors no bi-Laplacian: its clusters
+    start from the handles' weights solved on the coarse problem, a partition of unity, and the
+    result stretches and folds as with the basis's weights (here the 43k armadillo, on the coarse path,
+    with the threshold lowered to it)."""
+    from benchmarks.real_cases import real_cases, turned_in_place_cases
+    from deform_addon.core import deformer as deformer_module
+    from deform_addon.core.quality import measure
+
+    cases = {case.mesh: case for case in [*real_cases(), *turned_in_place_cases(150, ("armadillo",))]}
+    case = cases[case_name]
+    pose = case.transforms(1.0)
+    with_basis = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    monkeypatch.setattr(deformer_module, "STAGES_LATER_ABOVE", 0)
+    deformer = Deformer(case.vertices, case.triangles, case.handle_ids, rotations="rigid")
+    assert deformer.timings["factor"] == 0.0 and not deformer.stages_ready()
+    weights = deformer._clusters_weights("rest")
+    np.testing.assert_allclose(weights.sum(axis=0), 1.0, atol=1e-3)
+    ours = measure(case.vertices, deformer.deform(pose), case.triangles)
+    theirs = measure(case.vertices, with_basis.deform(pose), case.triangles)
+    assert ours.folded == theirs.folded
+    assert abs(ours.largest - theirs.largest) < 0.01 * theirs.largest and abs(ours.p99 - theirs.p99) < 0.01 * theirs.p99
+    deformer.wait_for_stages()  # the basis comes in later; the Rigid result stays as it was
+    assert deformer.timings["factor"] > 0.0
+    np.testing.assert_array_equal(deformer._clusters_weights("rest"), weights)
+
+
 @pytest.mark.parametrize("beside", [False, True])
 def test_the_linear_result_of_a_rigid_bind_waits_for_its_stages(beside, large):
     """Asked for at once from several threads, computed there or beside, the stages are all there."""
