@@ -107,7 +107,6 @@ def _load_library():
             start, finish = library.cholmod_l_start, library.cholmod_l_finish
             factorize, analyze = library.cholmod_l_factorize, library.cholmod_l_analyze
             free_factor = library.cholmod_l_free_factor
-            to_sparse, free_sparse = library.cholmod_l_factor_to_sparse, library.cholmod_l_free_sparse
         except (OSError, AttributeError):
             continue
         for function in (start, finish):
@@ -119,9 +118,6 @@ def _load_library():
         solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_Dense), ctypes.c_void_p]
         solve.restype = ctypes.POINTER(_Dense)
         free.argtypes, free.restype = [ctypes.POINTER(ctypes.POINTER(_Dense)), ctypes.c_void_p], ctypes.c_int
-        to_sparse.argtypes, to_sparse.restype = [ctypes.c_void_p, ctypes.c_void_p], ctypes.POINTER(_Sparse)
-        free_sparse.argtypes = [ctypes.POINTER(ctypes.POINTER(_Sparse)), ctypes.c_void_p]
-        free_sparse.restype = ctypes.c_int
         return library
     return None
 
@@ -395,11 +391,17 @@ def take_lower_factor(factor):
     if not available():
         return None
     library = _state["library"]
+    to_sparse = getattr(library, "cholmod_l_factor_to_sparse", None)  # looked up here: only this needs them
+    free_sparse = getattr(library, "cholmod_l_free_sparse", None)
+    if to_sparse is None or free_sparse is None:
+        return None
+    to_sparse.argtypes, to_sparse.restype = [ctypes.c_void_p, ctypes.c_void_p], ctypes.POINTER(_Sparse)
+    free_sparse.argtypes, free_sparse.restype = [ctypes.POINTER(ctypes.POINTER(_Sparse)), ctypes.c_void_p], ctypes.c_int
     size = ctypes.c_size_t.from_address(_factor_pointer(factor)).value
     order = _solve_with(library, factor, np.arange(size, dtype=np.float64)[:, None], _SOLVE_P)
     if order is None:
         return None
-    sparse = library.cholmod_l_factor_to_sparse(_factor_pointer(factor), _common(library))
+    sparse = to_sparse(_factor_pointer(factor), _common(library))
     if not sparse:
         return None
     return LowerFactor(library, sparse, order[:, 0].astype(np.int64))

@@ -19,6 +19,7 @@ import heapq
 from functools import partial
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import kernels, nogil_solve
 from .parallel import in_pieces, piece_bounds, run_together
@@ -40,9 +41,9 @@ class SplitFactor:
     backend = "split"
 
     def __init__(self, lower, compiled, plan):
-        self._lower, self._compiled = lower, compiled
+        self._lower, self._compiled = lower, compiled  # lower owns the memory of the arrays
         self.size = len(lower.order)
-        (self._ranges, self._top, self._top_index, self._split) = plan
+        (self._factor, self._ranges, self._top, self._top_index, self._split) = plan
         self._pieces = piece_bounds(self.size, most=2)
 
     def solve(self, right_sides):
@@ -59,8 +60,7 @@ class SplitFactor:
 
     def _solve_three(self, columns):
         """Return the ``(n, 3)`` solution (in column order) for ``(n, 3)`` right sides."""
-        lower, compiled = self._lower, self._compiled
-        factor = (lower.start, lower.row, lower.value)
+        lower, compiled, factor = self._lower, self._compiled, self._factor
         y = np.empty(columns.shape)
         in_pieces(compiled.gather, self._pieces, (np.ascontiguousarray(columns), lower.order), (y,))
         spills = [np.zeros((len(self._top), 3)) for _ in self._ranges]
@@ -78,13 +78,14 @@ class SplitFactor:
 
     def release(self):
         """Let the factor's memory go (with this object, as any array's)."""
-        self._lower = None
+        self._lower = self._factor = None
 
 
 def split_factor(factor):
-    """Return a ``SplitFactor`` taking over a ``SparseCholesky``'s factor, or None where it cannot: the
-    factor is not cvxopt's, ``nogil_solve`` or numba is not available, or CHOLMOD's layout is not the
-    expected one (the factor is left as it was then)."""
+    """Return a ``SplitFactor`` taking over a ``SparseCholesky``'s factor, or None (the factor left as it
+    was) where it cannot: the factor is not cvxopt's, or ``nogil_solve`` or numba is not available.
+    Where CHOLMOD's factor is not laid out as expected (a postordered tree, sorted rows), a sorted
+    copy is all solved in order on one thread."""
     compiled = kernels.split_solves()
     if compiled is None or factor.backend != "cvxopt" or not nogil_solve.available():
         return None
@@ -96,16 +97,22 @@ def split_factor(factor):
 
 
 def _plan(lower, compiled):
-    """Return how the solves go: for each of two threads the ``(first, stop)`` column ranges of its
-    subtrees (two ``(s,)`` int64 arrays), the ``(t,)`` top columns ascending, ``(n,)`` each column's
-    row in the spills (-1 outside the top), and ``(n,)`` where each subtree column's rows leave it."""
+    """Return how the solves go: L's ``(start, row, value)`` arrays, for each of two threads the
+    ``(first, stop)`` column ranges of its subtrees (two ``(s,)`` int64 arrays), the ``(t,)`` top
+    columns ascending, ``(n,)`` each column's row in the spills (-1 outside the top), and ``(n,)``
+    where each subtree column's rows leave it."""
     n = len(lower.order)
+    factor = (lower.start, lower.row, lower.value)
     parent, work, first = (np.empty(n, dtype=np.int64) for _ in range(3))
     split = np.array(lower.start[1:])  # where each column's entries leave its subtree: at its end by default
     empty = np.zeros(0, dtype=np.int64)
-    if not compiled.tree(lower.start, lower.row, parent, work, first):
-        every = np.arange(n, dtype=np.int64)  # not laid out as CHOLMOD does: all of it solved in order, on one thread
-        return [(empty, empty), (empty, empty)], every, every, split
+    if not compiled.tree(*factor[:2], parent, work, first):
+        # Not laid out as CHOLMOD documents (rows sorted, the diagonal first, the tree postordered):
+        # a sorted copy, all of it solved in order on one thread.
+        copy = sp.csc_matrix((lower.value, lower.row, lower.start), shape=(n, n)).sorted_indices()
+        every = np.arange(n, dtype=np.int64)
+        sorted_factor = (copy.indptr.astype(np.int64), copy.indices.astype(np.int64), copy.data)
+        return sorted_factor, [(empty, empty), (empty, empty)], every, every, split
     subtrees, top = _cut(parent, work)
     if subtrees is None:  # the whole tree on one thread
         subtrees, top = [np.flatnonzero(parent < 0), []], []
@@ -114,11 +121,11 @@ def _plan(lower, compiled):
         roots = np.sort(np.asarray(roots, dtype=np.int64))
         ranges.append((np.ascontiguousarray(first[roots]), roots + 1))
     for range_first, range_stop in ranges:
-        compiled.split_points(lower.start, lower.row, range_first, range_stop, split)
+        compiled.split_points(*factor[:2], range_first, range_stop, split)
     top = np.asarray(sorted(top), dtype=np.int64)
     top_index = np.full(n, -1, dtype=np.int64)
     top_index[top] = np.arange(len(top))
-    return ranges, top, top_index, split
+    return factor, ranges, top, top_index, split
 
 
 def _cut(parent, work):

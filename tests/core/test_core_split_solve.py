@@ -94,3 +94,23 @@ def test_a_large_meshs_rigid_result_is_the_one_cholmods_solves_give(monkeypatch)
     assert isinstance(own._rigid_system("rest").factor, SparseCholesky)
     diagonal = float(np.linalg.norm(np.ptp(vertices, axis=0)))
     assert np.abs(split.deform(pose) - own.deform(pose)).max() < 1e-9 * diagonal
+
+
+def test_a_factor_laid_out_otherwise_is_solved_in_order_from_a_sorted_copy(armadillo_system):
+    """Were CHOLMOD's columns not sorted (each column's rows reversed here), the tree cannot be read:
+    the solves still give the solution, on one thread."""
+    from types import SimpleNamespace
+
+    from deform_addon.core import kernels
+
+    taken = split_solve.split_factor(SparseCholesky(armadillo_system))._lower
+    start, row, value = taken.start, taken.row.copy(), taken.value.copy()
+    for j in range(len(start) - 1):
+        row[start[j] : start[j + 1]] = row[start[j] : start[j + 1]][::-1].copy()
+        value[start[j] : start[j + 1]] = value[start[j] : start[j + 1]][::-1].copy()
+    shuffled = SimpleNamespace(order=taken.order, start=start, row=row, value=value)
+    compiled = kernels.split_solves()
+    split = split_solve.SplitFactor(shuffled, compiled, split_solve._plan(shuffled, compiled))
+    assert len(split._top) == split.size  # all of it in order, on one thread
+    right = np.random.default_rng(3).normal(size=(armadillo_system.shape[0], 3))
+    np.testing.assert_allclose(armadillo_system @ split.solve(right), right, atol=1e-8)
