@@ -33,7 +33,7 @@ CLUSTERS = 600
 #: Power iterations of a cluster's rotation fit, from the last step's.
 POWER_STEPS = 4
 
-#: The ridge added to a reduced system's diagonal, relative to its mean (see ``CoarseRigid``).
+#: The ridge added to a reduced system's diagonal, relative to its mean (``_reduced``).
 RIDGE = 1e-9
 
 #: A cluster under this fraction of the mean size is merged into its neighbour (it would fit a
@@ -97,12 +97,9 @@ class CoarseRigid:
         subspace = _affine_subspace(self.weights, rest_free, self.centroids, spacing)  # U, (n_f, 4k)
         weighing = None
         if weights_energy is not None:  # beside the rest of the build (its products release the lock)
-            weighing = Beside(partial(_energy_weights, subspace, *weights_energy, fixed_handle, n_handles, members))
+            weighing = Beside(partial(_energy_weights, subspace, *weights_energy, fixed_handle, n_handles))
 
-        reduced = _sandwich(subspace, system_ff.tocsr(), subspace).tocsc()  # U^T S U
-        # Clusters that are flat leave the affine map's normal column without energy: a small ridge
-        # keeps the reduced system definite without moving what the positions see.
-        reduced = reduced + RIDGE * float(reduced.diagonal().mean()) * sp.identity(4 * k, format="csc")
+        reduced = _reduced(subspace, system_ff)  # U^T S U
         # cvxopt's factor and solves release the interpreter lock where nogil_solve reaches them
         # (cholespy's factor held it 115 ms at 160k vertices, in a bind beside Blender; cvxopt's took
         # 23 ms); elsewhere cvxopt solves column by column, and cholespy's few columns cost far less.
@@ -140,7 +137,7 @@ class CoarseRigid:
         self._near_entry[self._near_handle[0]] = np.arange(len(self._near_handle[0]))
         self._pieces = piece_bounds(n_free, most=2)
         #: ``(H, k)`` the handles' weights of ``weights_energy`` by cluster, or None without it.
-        self.energy_weights = None if weighing is None else weighing.result()
+        self.energy_weights = None if weighing is None else self.cluster_weights(weighing.result())
 
     def cluster_weights(self, vertex_weights):
         """Return ``(H, k)``: ``(H, n_f)`` weights of the free vertices averaged over each cluster."""
@@ -229,20 +226,25 @@ class CoarseIterate:
         return fit_quaternions(covariance, self.quaternions, POWER_STEPS)
 
 
-def _energy_weights(subspace, energy_ff, energy_fu, fixed_handle, n_handles, members):
-    """Return ``(H, k)``: each handle's weight minimising the energy ``w^T A w`` on the subspace
+def _reduced(subspace, system_ff):
+    """Return ``U^T S U`` (CSC ``(4k, 4k)``) for the ``(n_f, 4k)`` subspace U and ``(n_f, n_f)`` S.
+
+    Clusters that are flat leave the affine map's normal column without energy: a small ridge keeps
+    the reduced system definite without moving what the positions see."""
+    reduced = _sandwich(subspace, system_ff.tocsr(), subspace).tocsc()
+    return reduced + RIDGE * float(reduced.diagonal().mean()) * sp.identity(reduced.shape[0], format="csc")
+
+
+def _energy_weights(subspace, energy_ff, energy_fu, fixed_handle, n_handles):
+    """Return ``(H, n_f)``: each handle's weight minimising the energy ``w^T A w`` on the subspace
     ``w_f = U q`` (``(n_f, 4k)`` U) with w 1 at the handle's fixed vertices and 0 at the others',
-    ``(U^T A_ff U) q = -U^T A_fu e_h``, averaged over the ``(n_f, k)`` members of each cluster.
+    ``(U^T A_ff U) q = -U^T A_fu e_h``.
 
     energy_ff, energy_fu: ``(n_f, n_f)``, ``(n_f, n_u)`` sparse; fixed_handle: ``(n_u,)`` int."""
-    reduced = _sandwich(subspace, energy_ff.tocsr(), subspace).tocsc()
-    reduced = reduced + RIDGE * float(reduced.diagonal().mean()) * sp.identity(reduced.shape[0], format="csc")
     n_used = energy_fu.shape[1]
     handles = sp.csr_matrix((np.ones(n_used), (np.arange(n_used), fixed_handle)), shape=(n_used, n_handles))
     right = -(subspace.T @ (energy_fu @ handles)).toarray()  # (4k, H)
-    weights = subspace @ SparseCholesky(reduced).solve(right)  # (n_f, H)
-    counts = np.asarray(members.sum(axis=0)).ravel()
-    return np.ascontiguousarray((members.T @ weights).T / counts)
+    return (subspace @ SparseCholesky(_reduced(subspace, energy_ff)).solve(right)).T
 
 
 def _sandwich(left, middle, right):
